@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# The test suite: library in step with notebooks, notebooks clean, nbdev_test, pytest.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 MPLBACKEND=Agg PATH="$PWD/.venv/bin:$PATH"
+snap() { find "$@" -type f \( -name '*.py' -o -name '*.ipynb' \) -not -path '*/.ipynb_checkpoints/*' | sort | xargs md5sum; }
+echo "== nbdev_export leaves advguide/ unchanged"
+before=$(snap advguide); nbdev_export; after=$(snap advguide)
+if [ "$before" != "$after" ]; then diff <(echo "$before") <(echo "$after") || true
+  echo "FAIL: advguide/ was out of step with nbs/ (run nbdev_export and commit)"; exit 1; fi
+echo "== notebooks are clean (nbdev_clean)"
+before=$(snap nbs); nbdev_clean; after=$(snap nbs)
+if [ "$before" != "$after" ]; then diff <(echo "$before") <(echo "$after") || true
+  echo "FAIL: notebooks were not clean (run nbdev_clean and commit)"; exit 1; fi
+echo "== nbdev_test (slow cells skipped)"
+nbdev_test --n_workers 2 --timing
+echo "== pytest tests/"
+python -m pytest tests -q -p no:cacheprovider

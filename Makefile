@@ -1,0 +1,33 @@
+# advguide: the two README commands (`make tour`, `make test`) set up .venv themselves.
+SHELL := /bin/bash
+VENV := .venv
+STAMP := $(VENV)/.installed
+export HF_HUB_OFFLINE := 1
+export MPLBACKEND := Agg
+
+.PHONY: tour test venv readme bench example
+
+$(STAMP): settings.ini setup.py
+	bash .ci/venv.sh
+
+venv: $(STAMP)
+
+## the main job: load the bundled example dataset and print its chunk table summary
+tour: $(STAMP)
+	$(VENV)/bin/python -c "from advguide.data import tour; tour()"
+
+## the tests: export/clean checks, nbdev_test (slow cells skipped), pytest
+test: $(STAMP)
+	bash .ci/check.sh
+
+## regenerate README.md from nbs/index.ipynb
+readme: $(STAMP)
+	$(VENV)/bin/python .ci/readme.py
+
+## regenerate the committed example dataset under data/example
+example: $(STAMP)
+	$(VENV)/bin/python -c "from advguide.synth import write_example; write_example()"
+
+## benchmarks (not part of the tests)
+bench: $(STAMP)
+	$(VENV)/bin/python benchmarks/bench_chunks.py
