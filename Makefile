@@ -31,3 +31,4 @@ example: $(STAMP)
 ## benchmarks (not part of the tests)
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_chunks.py
+	$(VENV)/bin/python benchmarks/bench_numerics.py

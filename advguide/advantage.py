@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 # %% auto #0
-__all__ = ['q_minus_v', 'stop_rows', 'nstep_td', 'mc_returns']
+__all__ = ['q_minus_v', 'episode_ends', 'stop_rows', 'nstep_td', 'mc_returns']
 
 # %% ../nbs/04_advantage.ipynb #11b3f288
 def _is_torch(x) -> bool: return type(x).__module__.split(".")[0] == "torch"
@@ -41,23 +41,23 @@ def q_minus_v(q, v):
     _check("q", q); _check("v", v, len(_np(q)))
     return q - v
 
-# %% ../nbs/04_advantage.ipynb #abe48bef
-def stop_rows(done: np.ndarray, boundary: np.ndarray) -> np.ndarray:
-    "Rows that are terminal or end an episode; `boundary[i]` says the episode changes after row i."
-    stop_here = done != 0
-    if len(stop_here): stop_here[:-1] |= boundary; stop_here[-1] = True
-    return np.flatnonzero(stop_here)
-
-def _episode_boundary(episode, n: int) -> np.ndarray:
-    "Checked episode ids -> bool array of length n-1, True where the episode changes after a row."
+# %% ../nbs/04_advantage.ipynb #6f3b539a
+def episode_ends(episode, n: int) -> np.ndarray:
+    "Rows that end an episode (ids checked to be grouped: one that goes down means the table is unsorted)."
     ep = _check("episode", episode, n)
-    a, b = ep[:-1], ep[1:]
-    if n and (b < a).any():
-        r = int(np.flatnonzero(b < a)[0]) + 1
+    if n == 0: return np.zeros(0, np.intp)
+    ends = np.flatnonzero(ep[1:] != ep[:-1])
+    bad = ep[ends + 1] < ep[ends]
+    if bad.any():
+        r = int(ends[bad][0]) + 1
         raise ValueError(f"episode ids are not sorted (row {r}: episode {ep[r]} after {ep[r-1]}); sort the table by (episode, t)")
-    return b != a
+    return np.r_[ends, n - 1]
 
-# %% ../nbs/04_advantage.ipynb #90f7d703
+def stop_rows(done: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    "Sorted rows that are terminal (`done`) or end an episode (`ends`)."
+    return np.union1d(np.flatnonzero(done != 0), ends)
+
+# %% ../nbs/04_advantage.ipynb #5607cd76
 def _near_rows(pos: np.ndarray, n: int):
     "Rows t with stop[t] - t < n: (t, their stop's index in `pos`)."
     start = np.r_[0, pos[:-1] + 1]
@@ -67,7 +67,7 @@ def _near_rows(pos: np.ndarray, n: int):
 
 def _add_reward_sum(out, r, pos, term, t_near, cnt_near, n, gamma):
     "Add to `out[t]` the sum over j < cnt[t] of gamma^j r[t+j] (cnt = n, or as given for the near rows)."
-    N, k = len(r), np.flatnonzero(r)
+    N, k = len(r), np.flatnonzero(r != 0)                 # (on a bool mask: several times faster than on floats)
     if not np.isfinite(r[k]).all(): raise ValueError(f"reward has NaN or inf at row {int(k[~np.isfinite(r[k])][0])}")
     if len(k) * 4 < N:                                    # sparse: each reward feeds the rows before it
         s = np.searchsorted(pos, k); start = np.r_[0, pos[:-1] + 1][s]
@@ -81,14 +81,14 @@ def _add_reward_sum(out, r, pos, term, t_near, cnt_near, n, gamma):
     for j in range(n): out += np.where(cnt > j, gamma ** j * rp[j:j + N], 0)
     return out
 
-# %% ../nbs/04_advantage.ipynb #58fcbf49
+# %% ../nbs/04_advantage.ipynb #ee270faa
 def nstep_td(reward, done, v, v_target, episode, n: int = 10, gamma: float = 0.96):
     "Chunk-level n-step TD advantage (Eq. 3), never reading across an episode boundary."
     if not isinstance(n, (int, np.integer)) or n < 1: raise ValueError(f"n must be an integer >= 1, got {n!r}")
     if not 0 < gamma <= 1: raise ValueError(f"gamma must be in (0, 1], got {gamma!r}")
     r = _check("reward", reward, finite=False); N = len(r)           # zeros are finite: checked on its nonzeros below
     d, vv, vt = _check("done", done, N), _check("v", v, N), _check("v_target", v_target, N)
-    pos = stop_rows(d, _episode_boundary(episode, N)); term = d[pos] != 0
+    pos = stop_rows(d, episode_ends(episode, N)); term = d[pos] != 0
     adv = np.empty(N, np.result_type(vv.dtype, vt.dtype, np.float32))
     np.multiply(vt[n:], gamma ** n, out=adv[:max(N - n, 0)])          # far rows: gamma^n V_target(s_{t+n})
     t, s = _near_rows(pos, n); L = pos[s] - t
@@ -97,13 +97,13 @@ def nstep_td(reward, done, v, v_target, episode, n: int = 10, gamma: float = 0.9
     adv -= vv
     return _like(adv, v)
 
-# %% ../nbs/04_advantage.ipynb #808e6fc2
+# %% ../nbs/04_advantage.ipynb #d5a01736
 def mc_returns(reward, done, episode, gamma: float = 0.96):
     "Discounted Monte Carlo return G_t = r_t + gamma (1 - d_t) G_{t+1}, within each episode."
     if not 0 < gamma <= 1: raise ValueError(f"gamma must be in (0, 1], got {gamma!r}")
     r = _check("reward", reward); N = len(r)
-    d, bnd = _check("done", done, N), _episode_boundary(episode, N)
-    last = np.r_[bnd, True] if N else np.zeros(0, bool)
+    d, ends = _check("done", done, N), episode_ends(episode, N)
+    last = np.zeros(N, bool); last[ends] = True
     a = r.astype(np.float64).copy()
     b = np.where((d != 0) | last, 0.0, gamma)
     s = 1

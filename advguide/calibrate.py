@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 
 # %% auto #0
-__all__ = ['RULES', 'value_bins', 'temporal_bins', 'group_stats', 'Calibrator', 'fit', 'transform', 'fit_transform', 'to_dict',
-           'save', 'from_dict', 'load']
+__all__ = ['RULES', 'value_bins', 'temporal_bins', 'group_stats', 'merge_stats', 'Calibrator', 'fit', 'transform',
+           'fit_transform', 'to_dict', 'save', 'from_dict', 'load']
 
 # %% ../nbs/07_calibrate.ipynb #1384366f
 def _finite(name: str, a) -> np.ndarray:
@@ -26,12 +26,13 @@ def _nbins(bins) -> int:
     if not isinstance(bins, (int, np.integer)) or bins < 1: raise ValueError(f"bins must be an integer >= 1, got {bins!r}")
     return int(bins)
 
-# %% ../nbs/07_calibrate.ipynb #2b634ccf
+# %% ../nbs/07_calibrate.ipynb #b91da7ce
 def value_bins(values, bins: int = 8) -> np.ndarray:
     "Bin ids 0..bins-1 of `values` clipped to [0, 1], equal-width bins (1.0 falls in the last bin)."
     b = _nbins(bins)
-    v = np.clip(_finite("values", values), 0.0, 1.0)
-    return np.minimum((v * b).astype(np.int64), b - 1)
+    x = _finite("values", values) * b                   # floor(clip(v, 0, 1) * b), capped at b - 1
+    np.clip(x, 0, b - 1, out=x)
+    return x.astype(np.intp)
 
 def temporal_bins(rel_time, bins: int = 8) -> np.ndarray:
     "Bin ids 0..bins-1 of episode-relative time in [0, 1], equal-width bins (1.0 falls in the last bin)."
@@ -39,33 +40,37 @@ def temporal_bins(rel_time, bins: int = 8) -> np.ndarray:
     if len(t) and (t.min() < 0 or t.max() > 1): raise ValueError(f"rel_time must lie in [0, 1]; got values in [{t.min()}, {t.max()}]")
     return value_bins(t, bins)
 
-# %% ../nbs/07_calibrate.ipynb #54e95383
+# %% ../nbs/07_calibrate.ipynb #13414217
 def _label(x): return int(x) if isinstance(x, (int, np.integer)) else str(x)
 
 def _codes(source, n: int, known: list | None = None) -> tuple[np.ndarray, list]:
-    "Integer codes of the `source` labels present, and their labels (codes into `known` when given)."
+    "Integer codes (intp) of `source` and their labels: every category when fitting, `known`'s order when given."
     s = source.array if isinstance(source, pd.Series) else source
     if len(s) != n: raise ValueError(f"source has {len(s)} rows, expected {n}")
-    if isinstance(s, pd.Categorical): codes, labels = s.codes.astype(np.int64), list(s.categories)
+    if isinstance(s, pd.Categorical): codes, labels = s.codes, list(s.categories)
     else: codes, labels = pd.factorize(np.asarray(s), sort=True)
-    if (codes < 0).any(): raise ValueError(f"source has missing labels (row {int(np.flatnonzero(codes < 0)[0])})")
+    if n and codes.min() < 0: raise ValueError(f"source has missing labels (row {int(np.flatnonzero(codes < 0)[0])})")
     labels = [_label(x) for x in labels]
-    used = np.flatnonzero(np.bincount(codes, minlength=len(labels)))
-    if known is None:
-        lut = np.full(len(labels), -1, np.int64); lut[used] = np.arange(len(used))
-        return lut[codes], [labels[i] for i in used]
-    lut = np.array([known.index(l) if l in known else -1 for l in labels], np.int64)
-    bad = [labels[i] for i in used if lut[i] < 0]
-    if bad: raise ValueError(f"source {bad[0]!r} was not seen when the calibrator was fitted (fitted on {known})")
-    return lut[codes], list(known)
+    if known is None: return codes.astype(np.intp), labels
+    lut = np.array([known.index(l) if l in known else -1 for l in labels], np.intp)
+    if (lut < 0).any():
+        present = np.isin(np.flatnonzero(lut < 0), codes)
+        if present.any(): raise ValueError(f"source {labels[int(np.flatnonzero(lut < 0)[present][0])]!r} was not seen when the calibrator was fitted (fitted on {known})")
+    same = len(lut) <= len(known) and (lut == np.arange(len(lut))).all()
+    return (codes.astype(np.intp) if same else lut[codes]), list(known)
 
-# %% ../nbs/07_calibrate.ipynb #5f9c1f78
+# %% ../nbs/07_calibrate.ipynb #47d8d1f7
 def group_stats(u: np.ndarray, g: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    "Per group id: (count, mean, population std) of `u`; empty groups get mean 0, std 0."
+    "Per group id: (count, mean, sum of squared deviations from the group mean) of `u`; empty groups get 0."
     cnt = np.bincount(g, minlength=n_groups).astype(np.float64)
     mu = np.bincount(g, weights=u, minlength=n_groups) / np.maximum(cnt, 1)
-    ss = np.bincount(g, weights=(u - mu[g]) ** 2, minlength=n_groups)
-    return cnt, mu, np.sqrt(ss / np.maximum(cnt, 1))
+    return cnt, mu, np.bincount(g, weights=(u - mu[g]) ** 2, minlength=n_groups)
+
+def merge_stats(cnt, mu, ss, parts: int):
+    "Pool consecutive runs of `parts` groups (the bins of one source): (count, mean, sum of squares) per run."
+    c, m, q = (a.reshape(-1, parts) for a in (cnt, mu, ss))
+    n = c.sum(1); mean = (c * m).sum(1) / np.maximum(n, 1)
+    return n, mean, (q + c * (m - mean[:, None]) ** 2).sum(1)      # within-bin + between-bin sums of squares
 
 # %% ../nbs/07_calibrate.ipynb #758fb3ed
 RULES = ("raw", "global", "temporal", "value")
@@ -94,47 +99,73 @@ def _bin_ids(self, key, n: int) -> np.ndarray:
 
 Calibrator._bin_ids = _bin_ids
 
-# %% ../nbs/07_calibrate.ipynb #197ea3cb
+# %% ../nbs/07_calibrate.ipynb #39dd6a9d
+def _fit_groups(self, u: np.ndarray, g: np.ndarray):
+    "Freeze location and scale per (source, bin) cell from raw advantages `u` and cell ids `g`."
+    S, B = len(self.sources), self.bins
+    cnt, mu, ss = group_stats(u, g, S * B)
+    cnt_s, mu_s, ss_s = merge_stats(cnt, mu, ss, B)
+    sd, sd_s = np.sqrt(ss / np.maximum(cnt, 1)), np.sqrt(ss_s / np.maximum(cnt_s, 1))
+    if self.rule != "raw" and ((sd_s == 0) & (cnt_s > 0)).any():
+        raise ValueError(f"source {self.sources[int(np.flatnonzero((sd_s == 0) & (cnt_s > 0))[0])]!r} has zero advantage variance; it cannot be normalized")
+    sd_s = np.where(cnt_s > 0, sd_s, 1.0)                  # unused categories: placeholders, dropped by _drop_unused
+    src = np.repeat(np.arange(S), B)
+    small = cnt < self.min_count
+    raw_scale = np.where(small, sd_s[src], sd)
+    self.mu, self.scale = np.where(small, mu_s[src], mu), np.maximum(raw_scale, self.floor * sd_s[src])
+    self.stats = pd.DataFrame({"source": np.array(self.sources, object)[src], "bin": np.tile(np.arange(B), S), "count": cnt.astype(np.int64),
+                               "mean": mu, "std": sd, "fallback": small, "floored": raw_scale < self.floor * sd_s[src],
+                               "loc": self.mu, "scale": self.scale})
+    self.source_stats = pd.DataFrame({"source": self.sources, "count": cnt_s.astype(np.int64), "mean": mu_s, "std": sd_s})
+    return self
+
+def _drop_unused(self):
+    "Forget sources (categories) that no fitted row had."
+    used = (self.source_stats["count"] > 0).to_numpy()
+    if used.all(): return self
+    keep = np.repeat(used, self.bins)
+    self.sources = [s for s, k in zip(self.sources, used) if k]
+    self.mu, self.scale = self.mu[keep], self.scale[keep]
+    self.stats = self.stats[keep].reset_index(drop=True); self.source_stats = self.source_stats[used].reset_index(drop=True)
+    return self
+
+Calibrator._fit_groups, Calibrator._drop_unused = _fit_groups, _drop_unused
+
+# %% ../nbs/07_calibrate.ipynb #0b847311
 def fit(self, u, source, key=None):
     "Compute and freeze per-source (and per-bin) statistics of raw advantages `u`."
     u = _finite("u", u); n = len(u)
     if n == 0: raise ValueError("u is empty: nothing to fit")
     s, self.sources = _codes(source, n)
-    S, B = len(self.sources), self.bins
-    cnt_s, mu_s, sd_s = group_stats(u, s, S)
-    if self.rule != "raw" and (sd_s == 0).any():
-        raise ValueError(f"source {self.sources[int(np.flatnonzero(sd_s == 0)[0])]!r} has zero advantage variance; it cannot be normalized")
-    g = s * B + self._bin_ids(key, n)
-    cnt, mu, sd = group_stats(u, g, S * B)
-    src = np.repeat(np.arange(S), B)
-    small = cnt < self.min_count
-    self.mu = np.where(small, mu_s[src], mu)
-    self.scale = np.maximum(np.where(small, sd_s[src], sd), self.floor * sd_s[src])
-    self.stats = pd.DataFrame({"source": np.array(self.sources, object)[src], "bin": np.tile(np.arange(B), S), "count": cnt.astype(np.int64),
-                               "mean": mu, "std": sd, "fallback": small, "floored": np.where(small, sd_s[src], sd) < self.floor * sd_s[src],
-                               "loc": self.mu, "scale": self.scale})
-    self.source_stats = pd.DataFrame({"source": self.sources, "count": cnt_s.astype(np.int64), "mean": mu_s, "std": sd_s})
-    return self
+    return self._fit_groups(u, s * self.bins + self._bin_ids(key, n))._drop_unused()
 
 Calibrator.fit = fit
 
-# %% ../nbs/07_calibrate.ipynb #c960eb2a
+# %% ../nbs/07_calibrate.ipynb #1c89abcf
+def _apply(self, u: np.ndarray, g: np.ndarray) -> np.ndarray:
+    "z = (u - loc[g]) / scale[g] (Raw: a copy of u)."
+    return u.copy() if self.rule == "raw" else (u - self.mu[g]) / self.scale[g]
+
 def transform(self, u, source, key=None) -> np.ndarray:
     "Calibrated advantages z with the frozen statistics (Raw returns `u` unchanged)."
     if self.sources is None: raise ValueError("Calibrator is not fitted: call fit() or load() first")
     u = _finite("u", u); n = len(u)
     s, _ = _codes(source, n, self.sources)
-    if self.rule == "raw": return u.copy()
-    g = s * self.bins + self._bin_ids(key, n)
-    return (u - self.mu[g]) / self.scale[g]
+    return self._apply(u, s * self.bins + self._bin_ids(key, n))
 
 def fit_transform(self, u, source, key=None) -> np.ndarray:
-    "`fit` then `transform` on the same data."
-    return self.fit(u, source, key).transform(u, source, key)
+    "`fit` then `transform` on the same data (group ids computed once)."
+    u = _finite("u", u); n = len(u)
+    if n == 0: raise ValueError("u is empty: nothing to fit")
+    s, self.sources = _codes(source, n)
+    g = s * self.bins + self._bin_ids(key, n)
+    z = self._fit_groups(u, g)._apply(u, g)
+    self._drop_unused()
+    return z
 
-Calibrator.transform, Calibrator.fit_transform = transform, fit_transform
+Calibrator._apply, Calibrator.transform, Calibrator.fit_transform = _apply, transform, fit_transform
 
-# %% ../nbs/07_calibrate.ipynb #ba6040e6
+# %% ../nbs/07_calibrate.ipynb #da1ef58e
 def to_dict(self) -> dict:
     "The configuration and frozen statistics as plain JSON-able data."
     if self.sources is None: raise ValueError("Calibrator is not fitted: nothing to save")
@@ -152,7 +183,7 @@ def save(self, path) -> Path:
 
 Calibrator.to_dict, Calibrator.save = to_dict, save
 
-# %% ../nbs/07_calibrate.ipynb #cc838bf0
+# %% ../nbs/07_calibrate.ipynb #48f01c40
 def from_dict(d: dict) -> Calibrator:
     "A fitted `Calibrator` from `Calibrator.to_dict` output."
     if d.get("format") != "advguide.Calibrator/1": raise ValueError(f"not a saved advguide Calibrator (format {d.get('format')!r})")

@@ -46,3 +46,23 @@ def test_tour_prints_summary(capsys):
 def test_readme_in_step_with_index_notebook():
     out = subprocess.run([sys.executable, str(ROOT / ".ci" / "readme.py"), "--check"], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout
+
+def test_numeric_core_imports_without_torch_lerobot_transformers():
+    out = run_py("import sys\nfrom advguide.calibrate import value_bins, temporal_bins, Calibrator\n"
+                 "from advguide.advantage import q_minus_v, nstep_td, mc_returns\n"
+                 "from advguide.weights import dagger_weights, advantage_weights, filter_weights, weighted_loss\n"
+                 "from advguide.diagnostics import eta_squared\nimport advguide.data\n"
+                 "print(*[m in sys.modules for m in ('torch', 'lerobot', 'transformers')])")
+    assert out.split() == ["False", "False", "False"]
+
+def test_public_numeric_contract():
+    from advguide.calibrate import value_bins, Calibrator
+    from advguide.advantage import nstep_td
+    from advguide.weights import advantage_weights, filter_weights, weighted_loss
+    assert value_bins(np.array([0.0, 1.0]), bins=8).tolist() == [0, 7]
+    c = Calibrator("value", bins=8, min_count=32, floor=0.1)
+    assert (c.rule, c.bins, c.min_count, c.floor) == ("value", 8, 32, 0.1)
+    assert nstep_td(np.array([0., 1]), np.array([0, 1]), np.zeros(2), np.zeros(2), np.zeros(2, int), n=10, gamma=0.96).tolist() == [0.96, 1.0]
+    assert advantage_weights(np.array([5.0]), beta=1.0, clip=2.0)[0] == np.exp(2)
+    assert filter_weights(np.array([0., 1, 2, 3]), q=0.5).tolist() == [0, 0, 1, 1]
+    assert weighted_loss(np.array([1., 3]), np.array([1., 1])) == 2.0
