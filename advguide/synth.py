@@ -15,7 +15,8 @@ from .data import SOURCES, DatasetError, load_chunks
 
 # %% auto #0
 __all__ = ['CAMERAS', 'SYNTH_EXTRA', 'EXAMPLE_CONFIG', 'SynthConfig', 'waypoints', 'simulate_episode', 'render', 'cameras',
-           'features', 'write_lerobot', 'simulate', 'make_synth', 'load_synth', 'write_example', 'write_frames']
+           'features', 'write_lerobot', 'simulate', 'make_synth', 'load_synth', 'write_example', 'write_frames',
+           'make_synth_frames']
 
 # %% ../nbs/01_synth.ipynb #426012b0
 @dataclass
@@ -241,3 +242,16 @@ def _write_meta(root, frames, labels, ep, fps, task, state_dim):
                              "data/chunk_index": z, "data/file_index": z, "dataset_from_index": first, "dataset_to_index": first + length,
                              "meta/episodes/chunk_index": z, "meta/episodes/file_index": z}),
                    root / "meta" / "episodes" / "chunk-000" / "file-000.parquet")
+
+# %% ../nbs/01_synth.ipynb #aff329ca
+def make_synth_frames(root: str | Path, cfg: SynthConfig | None = None) -> Path:
+    "Simulate `cfg` and write it as a frames-only dataset (labels and ground truth, no images) in seconds."
+    cfg = cfg or SynthConfig()
+    eps = simulate(cfg)
+    lens = [len(e["pos"]) for e in eps]
+    cat = lambda k: np.concatenate([e[k] for e in eps])
+    frames = pd.DataFrame({"episode_index": np.repeat(np.arange(len(eps)), lens), "frame_index": np.concatenate([np.arange(n) for n in lens]),
+                           "source": np.repeat([SOURCES.index(e["source"]) for e in eps], lens),
+                           "success": np.repeat([e["success"] for e in eps], lens), "intervention": cat("intervention"),
+                           "subtask": cat("subtask").astype(np.int64), "stalled": cat("stalled"), "progress": cat("progress").astype(np.float32)})
+    return write_frames(root, frames, fps=cfg.fps, task=cfg.task)

@@ -1,0 +1,99 @@
+"""The VLM segmenter against a real chat-completions server on loopback: retries, validation, cache, secrets."""
+import json, logging, threading, time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+import numpy as np
+import pytest
+from advguide.segment import VLMSegmenter, VLMConfig, EpisodeInput, Failure
+
+pytest.importorskip("openai")
+KEY = "sk-test-SECRET-1234567890"
+GOOD = {"segments": [{"subtask": 0, "start": 0, "end": 3, "completed": True}, {"subtask": 1, "start": 4, "end": 7, "completed": False}]}
+
+class ChatServer:
+    "A scripted OpenAI-compatible /v1/chat/completions endpoint: each request pops the next behaviour."
+    def __init__(self):
+        self.script, self.requests = [], []
+        srv = self
+        class H(BaseHTTPRequestHandler):
+            def log_message(self, *a): pass
+            def do_POST(self):
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                srv.requests.append({"path": self.path, "auth": self.headers.get("Authorization"), "body": body})
+                kind, arg = srv.script.pop(0) if srv.script else ("status", 503)
+                if kind == "sleep": time.sleep(arg); kind, arg = "reply", json.dumps(GOOD)
+                if kind == "status":
+                    self.send_response(arg); self.send_header("Content-Type", "application/json"); self.end_headers()
+                    self.wfile.write(json.dumps({"error": {"message": f"scripted {arg}", "type": "server_error"}}).encode()); return
+                out = {"id": "c1", "object": "chat.completion", "created": 0, "model": body["model"],
+                       "choices": [{"index": 0, "message": {"role": "assistant", "content": arg}, "finish_reason": "stop"}],
+                       "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2}}
+                data = json.dumps(out).encode()
+                try:
+                    self.send_response(200); self.send_header("Content-Type", "application/json"); self.send_header("Content-Length", str(len(data)))
+                    self.end_headers(); self.wfile.write(data)
+                except (BrokenPipeError, ConnectionResetError): pass
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), H)
+        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+
+@pytest.fixture
+def server():
+    s = ChatServer(); yield s; s.httpd.shutdown()
+
+@pytest.fixture
+def episode():
+    img = np.full((8, 8, 3), 120, np.uint8)
+    return EpisodeInput(3, 8, False, {"base": [(0, img), (4, img)], "left_wrist": [(0, img)]}, "gripper open")
+
+def seg(server, tmp_path, monkeypatch, **kw):
+    monkeypatch.setenv("TEST_VLM_KEY", KEY)
+    cfg = VLMConfig(base_url=server.url, model="test-vlm", api_key_env="TEST_VLM_KEY", backoff=0.01, cache_dir=str(tmp_path / "cache"), **kw)
+    return VLMSegmenter("pack the box", ["grasp the box", "fold the flaps"], cfg)
+
+def test_malformed_json_is_retried_then_accepted_and_cached(server, episode, tmp_path, monkeypatch, caplog):
+    server.script = [("reply", "{not json"), ("reply", json.dumps(GOOD))]
+    with caplog.at_level(logging.WARNING, logger="advguide.segment"):
+        out = seg(server, tmp_path, monkeypatch).segment_episode(episode)
+    assert [s.status for s in out] == ["advancing", "stalled"] and len(server.requests) == 2
+    assert server.requests[0]["path"] == "/v1/chat/completions" and server.requests[0]["auth"] == f"Bearer {KEY}"
+    content = server.requests[0]["body"]["messages"][0]["content"]
+    assert sum(c["type"] == "image_url" for c in content) == 3 and "fold the flaps" in content[0]["text"]
+    assert "not JSON" in caplog.text
+    cached = list((tmp_path / "cache").glob("*.json"))
+    assert len(cached) == 1
+    for text in [cached[0].read_text(), caplog.text, repr(out)]: assert KEY not in text
+    n = len(server.requests)
+    again = seg(server, tmp_path, monkeypatch).segment_episode(episode)      # a rerun costs no API call
+    assert again == out and len(server.requests) == n
+
+def test_out_of_order_boundaries_end_in_a_recorded_failure(server, episode, tmp_path, monkeypatch):
+    bad = {"segments": [{"subtask": 1, "start": 0, "end": 3, "completed": True}, {"subtask": 0, "start": 4, "end": 7, "completed": False}]}
+    server.script = [("reply", json.dumps(bad))] * 3
+    out = seg(server, tmp_path, monkeypatch, max_attempts=3).segment_episode(episode)
+    assert isinstance(out, Failure) and out.episode == 3 and out.attempts == 3 and "out of order" in out.error
+    assert not list((tmp_path / "cache").glob("*.json")) and KEY not in out.error   # failures are not cached
+    server.script = [("reply", json.dumps(GOOD))]
+    assert not isinstance(seg(server, tmp_path, monkeypatch).segment_episode(episode), Failure)
+
+def test_http_429_and_500_are_retried(server, episode, tmp_path, monkeypatch):
+    server.script = [("status", 429), ("status", 500), ("reply", json.dumps(GOOD))]
+    out = seg(server, tmp_path, monkeypatch).segment_episode(episode)
+    assert not isinstance(out, Failure) and len(server.requests) == 3
+
+def test_persistent_errors_become_a_failure_naming_the_status(server, episode, tmp_path, monkeypatch):
+    server.script = [("status", 500)] * 2
+    out = seg(server, tmp_path, monkeypatch, max_attempts=2).segment_episode(episode)
+    assert isinstance(out, Failure) and "500" in out.error and KEY not in out.error
+
+def test_timeout_is_retried(server, episode, tmp_path, monkeypatch):
+    server.script = [("sleep", 1.5), ("reply", json.dumps(GOOD))]
+    t0 = time.time()
+    out = seg(server, tmp_path, monkeypatch, timeout=0.4).segment_episode(episode)
+    assert not isinstance(out, Failure) and len(server.requests) == 2 and time.time() - t0 < 10
+
+def test_missing_key_or_model_is_a_clear_error(server, episode, tmp_path, monkeypatch):
+    monkeypatch.delenv("NO_SUCH_KEY", raising=False); monkeypatch.delenv("ADVGUIDE_VLM_MODEL", raising=False)
+    with pytest.raises(ValueError, match="no VLM model"): VLMSegmenter("t", ["a"], VLMConfig())
+    s = VLMSegmenter("t", ["a"], VLMConfig(model="m", api_key_env="NO_SUCH_KEY", base_url=server.url, max_attempts=1))
+    with pytest.raises(ValueError, match=r"no API key: set \$NO_SUCH_KEY"): s.segment_episode(episode)
+    assert server.requests == []
