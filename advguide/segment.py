@@ -244,7 +244,7 @@ def segment(self, episodes: list[EpisodeInput], table: pd.DataFrame | None = Non
 
 VLMSegmenter.segment_episode, VLMSegmenter.segment = segment_episode, segment
 
-# %% ../nbs/05_segment.ipynb #2950520f
+# %% ../nbs/05_segment.ipynb #d194e064
 class LocalVLMSegmenter(VLMSegmenter):
     "VLM segmentation with a local transformers image-text-to-text model (e.g. SmolVLM2) loaded from `path`."
     def __init__(self, task: str, subtasks: list[str], path: str, config: VLMConfig | None = None, max_new_tokens: int = 512, device: str | None = None):
@@ -256,9 +256,11 @@ class LocalVLMSegmenter(VLMSegmenter):
         import torch
         from transformers import AutoProcessor, AutoModelForImageTextToText
         self.device = self.device or ("cuda" if torch.cuda.is_available() else "cpu")
-        self._proc = AutoProcessor.from_pretrained(self.path, local_files_only=True)
         dtype = torch.bfloat16 if self.device.startswith("cuda") else torch.float32
-        self._model = AutoModelForImageTextToText.from_pretrained(self.path, local_files_only=True, dtype=dtype).to(self.device).eval()
+        try:
+            self._proc = AutoProcessor.from_pretrained(self.path, local_files_only=True)
+            self._model = AutoModelForImageTextToText.from_pretrained(self.path, local_files_only=True, dtype=dtype).to(self.device).eval()
+        except OSError as e: raise ValueError(f"cannot load a local VLM from {self.path}: {e}") from None   # stops the run
 
 # %% ../nbs/05_segment.ipynb #2b023aca
 def _to_template(messages: list[dict]):

@@ -1,0 +1,24 @@
+"""Encoders behind one interface, including the SmolVLM vision tower on a tiny random checkpoint (no hub)."""
+import numpy as np
+import pytest
+from advguide.embed import SmolVLMEncoder, PixelEncoder, chunk_features
+from advguide.tiny import make_tiny_smolvlm
+
+def test_smolvlm_encoder_on_tiny_checkpoint(tmp_path):
+    path = make_tiny_smolvlm(tmp_path / "smolvlm", seed=0)
+    enc = SmolVLMEncoder(str(path), device="cpu", batch_size=2)
+    rng = np.random.default_rng(0)
+    imgs = rng.integers(0, 255, (3, 20, 20, 3), dtype=np.uint8)
+    f = enc.encode(np.r_[imgs, imgs[:1]])
+    assert f.shape == (4, enc.dim) and np.isfinite(f).all()
+    np.testing.assert_allclose(f[0], f[3], atol=1e-5)            # deterministic, batch-independent
+    assert np.abs(f[0] - f[1]).max() > 1e-4                       # different images, different embeddings
+
+def test_chunk_features_rejects_nan_embeddings(tmp_path):
+    from advguide.data import example_root
+    from advguide.synth import load_synth
+    class Bad(PixelEncoder):
+        name = "bad"
+        def encode(self, images): return np.full((len(images), 3), np.nan, np.float32)
+    tab = load_synth(example_root()).iloc[:5]
+    with pytest.raises(ValueError, match="NaN"): chunk_features(example_root(), tab, Bad())
