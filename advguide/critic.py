@@ -208,31 +208,54 @@ def update(self, b: dict) -> dict:
 
 Critic.update = update
 
-# %% ../nbs/03_critic.ipynb #3be38ae0
+# %% ../nbs/03_critic.ipynb #c68ad73a
 def _cfg_key(cfg: CriticConfig) -> str:
     d = {k: v for k, v in asdict(cfg).items() if k not in ("updates", "checkpoint_every")}
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 def save_checkpoint(critic: Critic, path: Path, step: int, gen: torch.Generator, history: list):
-    "Write a resumable checkpoint atomically."
+    "Write a resumable checkpoint atomically (every rank's batch generator; rank 0 writes)."
+    rank, world = _rank_world()
+    gens = [gen.get_state()]
+    if world > 1:
+        import torch.distributed as dist
+        gens = [None] * world; dist.all_gather_object(gens, gen.get_state())
+    if rank: return
     state = {"step": step, "cfg_key": _cfg_key(critic.cfg), "cfg": asdict(critic.cfg), "model": critic.state_dict(),
              "opt_q": critic.opt_q.state_dict() if critic.opt_q else None, "opt_v": critic.opt_v.state_dict() if critic.opt_v else None,
-             "gen": gen.get_state(), "aloe_gen": critic.gen.get_state(), "history": history}
+             "gens": gens, "aloe_gen": critic.gen.get_state(), "history": history}
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"); os.close(fd)
     torch.save(state, tmp); os.replace(tmp, path)
 
 def load_checkpoint(critic: Critic, path: Path, gen: torch.Generator):
-    "Restore a checkpoint into `critic` and `gen`; returns (step, history)."
+    "Restore a checkpoint into `critic` and this rank's `gen`; returns (step, history)."
+    rank, world = _rank_world()
     state = torch.load(path, map_location=next(critic.parameters()).device, weights_only=False)
     if state["cfg_key"] != _cfg_key(critic.cfg): raise ValueError(f"{path}: checkpoint was written with another configuration ({state['cfg']})")
+    if len(state["gens"]) != world: raise ValueError(f"{path}: checkpoint was written by {len(state['gens'])} processes, this run has {world}")
     critic.load_state_dict(state["model"])
     if critic.opt_q: critic.opt_q.load_state_dict(state["opt_q"])
     if critic.opt_v: critic.opt_v.load_state_dict(state["opt_v"])
-    gen.set_state(state["gen"]); critic.gen.set_state(state["aloe_gen"])
+    gen.set_state(state["gens"][rank]); critic.gen.set_state(state["aloe_gen"])
     return state["step"], state["history"]
 
-# %% ../nbs/03_critic.ipynb #1f2868c9
+# %% ../nbs/03_critic.ipynb #9a06b047
+class _DDP(nn.parallel.DistributedDataParallel):
+    "DDP whose state_dict has the wrapped module's keys, so checkpoints are the same with or without distribution."
+    def state_dict(self, *a, **k): return self.module.state_dict(*a, **k)
+
+def _rank_world() -> tuple[int, int]:
+    import torch.distributed as dist
+    return (dist.get_rank(), dist.get_world_size()) if dist.is_available() and dist.is_initialized() else (0, 1)
+
+def _wrap_ddp(critic: Critic, device):
+    "Wrap the online networks in DDP (gradients averaged over ranks)."
+    ids = [torch.device(device).index] if str(device).startswith("cuda") else None
+    for name in ("q", "v"):
+        if getattr(critic, name) is not None: setattr(critic, name, _DDP(getattr(critic, name), device_ids=ids))
+
+# %% ../nbs/03_critic.ipynb #faa37b07
 def train_critic(table: pd.DataFrame,  # the chunk table
                  feats: ChunkFeatures,  # its per-chunk features (advguide.embed.chunk_features)
                  cfg: CriticConfig | None = None,  # configuration
@@ -250,9 +273,11 @@ def train_critic(table: pd.DataFrame,  # the chunk table
         demo = np.flatnonzero((table.source == "demo").to_numpy())
         sampler = LinearGaussianSampler().fit(data, demo if len(demo) > 1 else None)
     critic = Critic(cfg, data, sampler).to(device)
-    gen = torch.Generator(device=device).manual_seed(cfg.seed)
+    rank, world = _rank_world()
+    gen = torch.Generator(device=device).manual_seed(cfg.seed + 1000 * rank)      # each rank draws its own batches
     path = Path(ckpt_dir) / "critic.pt" if ckpt_dir else None
     start, history = load_checkpoint(critic, path, gen) if path and path.is_file() else (0, [])
+    if world > 1: _wrap_ddp(critic, device)
     from fastprogress.fastprogress import progress_bar
     end = min(cfg.updates, stop_at if stop_at is not None else cfg.updates)
     bar = progress_bar(range(start, end), display=progress and end > start)
@@ -264,7 +289,7 @@ def train_critic(table: pd.DataFrame,  # the chunk table
     critic.data = data
     return critic, history
 
-# %% ../nbs/03_critic.ipynb #38c9174f
+# %% ../nbs/03_critic.ipynb #cdc55f75
 @torch.no_grad()
 def critic_outputs(critic: Critic, batch_size: int = 4096) -> pd.DataFrame:
     "Per-row q, v, v_target of a trained critic (aligned with the chunk table it was trained on)."
@@ -299,7 +324,7 @@ def load_outputs(path) -> tuple[pd.DataFrame, CriticConfig]:
     t = pq.read_table(path)
     return t.to_pandas(), CriticConfig(**json.loads(t.schema.metadata[b"advguide.critic"]))
 
-# %% ../nbs/03_critic.ipynb #fbfc4235
+# %% ../nbs/03_critic.ipynb #645e02d3
 def chain_dataset(n_episodes: int = 300, K: int = 4, p: float = 0.6, seed: int = 0):
     "A chain MDP dataset (table, features) with one-hot states and +-1 actions, for exact value checks."
     rng = np.random.default_rng(seed); rows = []
