@@ -15,7 +15,7 @@ import torch
 
 # %% auto #0
 __all__ = ['LITE0_BLOCKS', 'PixelEncoder', 'EfficientNetLite0Encoder', 'SmolVLMEncoder', 'camera_keys', 'chunk_frames',
-           'ChunkFeatures', 'fingerprint', 'chunk_features']
+           'ChunkFeatures', 'fingerprint', 'chunk_features', 'policy_fingerprint', 'PolicyEncoder']
 
 # %% ../nbs/02_embed.ipynb #a462d7f1
 class PixelEncoder:
@@ -196,3 +196,54 @@ def chunk_features(root,  # the LeRobot dataset the table was built from (one da
     feats = ChunkFeatures(np.stack(embs, 1), st, ac, mask, cams)
     if not np.isfinite(feats.images).all(): raise ValueError("camera embeddings contain NaN or inf")
     return feats
+
+# %% ../nbs/02_embed.ipynb #a8b624d0
+def _policy_vision(policy):
+    "(preprocess, embed_image, the modules embed_image runs, width) of a SmolVLA or pi0.5 policy's image path."
+    if policy.name == "smolvla":
+        vlm = policy.model.vlm_with_expert
+        return policy.prepare_images, vlm.embed_image, [vlm.get_vlm_model().vision_model, vlm.get_vlm_model().connector], vlm.config.text_config.hidden_size
+    if policy.name == "pi05":
+        pg = policy.model.paligemma_with_expert
+        mods = [pg.paligemma.model.vision_tower, pg.paligemma.model.multi_modal_projector]
+        return policy._preprocess_images, pg.embed_image, mods, pg.paligemma.config.text_config.hidden_size
+    raise ValueError(f"PolicyEncoder supports smolvla and pi05 policies, not {policy.name!r}")
+
+# %% ../nbs/02_embed.ipynb #31b82316
+def policy_fingerprint(policy,  # a lerobot policy (its `config` is a dataclass)
+                       modules,  # the modules whose weights count
+                       ) -> str:
+    "A short hash of a policy's config (device aside) and of a sample of the weights of `modules`."
+    import dataclasses
+    cfg = {k: v for k, v in dataclasses.asdict(policy.config).items() if k != "device"}
+    h = hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode())
+    for m in modules:
+        for name, p in m.named_parameters():
+            x = p.detach().flatten()
+            h.update(f"{name}{tuple(p.shape)}".encode()); h.update(x[:: max(1, x.numel() // 64)][:64].float().cpu().numpy().tobytes())
+    return h.hexdigest()[:12]
+
+# %% ../nbs/02_embed.ipynb #16782d84
+class PolicyEncoder:
+    "Mean-pooled image tokens of a SmolVLA or pi0.5 policy's own vision tower, after the policy's own preprocessing."
+    def __init__(self, policy,  # a lerobot `SmolVLAPolicy` or `PI05Policy` (moved to `device`)
+                 device: str | None = None,  # default: cuda if available
+                 batch_size: int = 16):
+        self.device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+        self.policy = policy.to(self.device)
+        self._prep, self._embed, mods, self.dim = _policy_vision(policy)
+        self.camera, self.batch_size = next(iter(policy.config.image_features)), batch_size
+        self.name = f"{policy.name}-{policy_fingerprint(policy, mods)}"
+
+    @torch.no_grad()
+    def encode(self, images: np.ndarray) -> np.ndarray:
+        kind, was, out = torch.device(self.device).type, self.policy.training, []
+        self.policy.eval()
+        try:
+            for b in range(0, len(images), self.batch_size):
+                x = torch.as_tensor(np.asarray(images[b:b + self.batch_size], np.uint8)).to(self.device).permute(0, 3, 1, 2).float() / 255
+                with torch.autocast(kind, dtype=torch.float16, enabled=kind == "cuda"):
+                    img = self._prep({self.camera: x})[0][0]
+                    out.append(self._embed(img).float().mean(1).cpu().numpy())
+        finally: self.policy.train(was)
+        return np.concatenate(out) if out else np.zeros((0, self.dim), np.float32)

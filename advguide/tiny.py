@@ -8,8 +8,9 @@ import os, shutil, tempfile
 from pathlib import Path
 
 # %% auto #0
-__all__ = ['SMOLVLM_TOKENS', 'SMOLVLM_MM_TOKENS', 'SMOLVLM_CHAT_TEMPLATE', 'tiny_tokenizer', 'tiny_smolvlm_processor',
-           'tiny_smolvlm_config', 'make_tiny_smolvlm']
+__all__ = ['SMOLVLM_TOKENS', 'SMOLVLM_MM_TOKENS', 'SMOLVLM_CHAT_TEMPLATE', 'TINY_CAMERAS', 'tiny_tokenizer',
+           'tiny_smolvlm_processor', 'tiny_smolvlm_config', 'make_tiny_smolvlm', 'tiny_features', 'tiny_smolvla',
+           'tiny_pi05', 'tiny_batch']
 
 # %% ../nbs/02a_tiny.ipynb #04dd35b4
 SMOLVLM_TOKENS = {"bos_token": "<|im_start|>", "eos_token": "<end_of_utterance>", "pad_token": "<|im_end|>"}
@@ -86,3 +87,99 @@ def make_tiny_smolvlm(path,  # folder to write (replaced if it exists)
         _replace(tmp, path)
     finally: shutil.rmtree(tmp, ignore_errors=True)
     return path
+
+# %% ../nbs/02a_tiny.ipynb #27b242c5
+TINY_CAMERAS = ("observation.images.base", "observation.images.left_wrist", "observation.images.right_wrist")
+
+def tiny_features(image_size: int = 32,  # camera image side in px
+                  state_dim: int = 3,  # robot state size
+                  action_dim: int = 3):  # action size
+    "lerobot input and output features: three cameras, the state and the action."
+    from lerobot.configs import FeatureType, PolicyFeature
+    inp = {k: PolicyFeature(FeatureType.VISUAL, (3, image_size, image_size)) for k in TINY_CAMERAS}
+    inp["observation.state"] = PolicyFeature(FeatureType.STATE, (state_dim,))
+    return inp, {"action": PolicyFeature(FeatureType.ACTION, (action_dim,))}
+
+# %% ../nbs/02a_tiny.ipynb #c8616b9f
+def tiny_smolvla(seed: int = 0,  # seed of the random weights (VLM and expert)
+                 path=None,  # folder for the tiny SmolVLM backbone (default: a temporary folder, removed after)
+                 chunk: int = 4,  # action chunk length (chunk_size = n_action_steps)
+                 state_dim: int = 3, action_dim: int = 3,
+                 max_dim: int = 8):  # state and action are zero-padded to this size
+    "A randomly initialised, tiny `SmolVLAPolicy` on the CPU, with three 32 px cameras, built offline."
+    import json, torch
+    from lerobot.policies.smolvla.configuration_smolvla import SmolVLAConfig
+    from lerobot.policies.smolvla.modeling_smolvla import SmolVLAPolicy
+    tmp = None if path is not None else Path(tempfile.mkdtemp(prefix="tiny_smolvla."))
+    try:
+        vlm = make_tiny_smolvlm(Path(path) if path is not None else tmp / "smolvlm", seed=seed)
+        side = json.loads((vlm / "config.json").read_text())["vision_config"]["image_size"]
+        inp, out = tiny_features(side, state_dim, action_dim)
+        cfg = SmolVLAConfig(input_features=inp, output_features=out, device="cpu", vlm_model_name=str(vlm), load_vlm_weights=False,
+                            num_vlm_layers=0, self_attn_every_n_layers=2, expert_width_multiplier=0.75, resize_imgs_with_padding=(side, side),
+                            chunk_size=chunk, n_action_steps=chunk, max_state_dim=max_dim, max_action_dim=max_dim)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed); return SmolVLAPolicy(cfg)
+    finally:
+        if tmp is not None: shutil.rmtree(tmp, ignore_errors=True)
+
+# %% ../nbs/02a_tiny.ipynb #2a3fff6c
+def _tiny_gemma_classes(mp, vocab: int, image_size: int, vision_width: int):
+    "Wrappers of pi0.5's PaliGemma and Gemma-expert classes that shrink their configs before building them."
+    pali, gemma = mp.PaliGemmaForConditionalGenerationWithPiGemma, mp.PiGemmaForCausalLM
+    def small_pali(config):
+        width = config.text_config.hidden_size
+        config.vocab_size = config._vocab_size = config.text_config.vocab_size = vocab
+        config.image_token_index = vocab - 1
+        config.hidden_size = config.projection_dim = width
+        v = config.vision_config
+        v.hidden_size, v.intermediate_size, v.num_hidden_layers, v.num_attention_heads = vision_width, 2 * vision_width, 2, 2
+        v.image_size, v.patch_size, v.projection_dim, v.vocab_size = image_size, 8, width, vocab
+        return pali(config)
+    def small_gemma(config):
+        config.vocab_size = vocab
+        return gemma(config)
+    return small_pali, small_gemma
+
+def tiny_pi05(seed: int = 0,  # seed of the random weights
+              chunk: int = 4,  # action chunk length (chunk_size = n_action_steps)
+              state_dim: int = 3, action_dim: int = 3,
+              max_dim: int = 8,  # state and action are zero-padded to this size
+              image_size: int = 32,  # side the policy resizes (with padding) every camera image to
+              width: int = 64, expert_width: int = 32, depth: int = 2,  # VLM / action-expert widths, layers of each
+              vocab: int = 512):  # vocabulary size (the byte-level `tiny_tokenizer` needs 279)
+    "A randomly initialised, tiny `PI05Policy` on the CPU, with three cameras, built offline."
+    import torch
+    from unittest import mock
+    from lerobot.policies.pi05 import modeling_pi05 as mp
+    from lerobot.policies.pi05.configuration_pi05 import PI05Config
+    gemma = {"gemma_2b": mp.GemmaConfig(width=width, depth=depth, mlp_dim=2 * width, num_heads=8, num_kv_heads=1, head_dim=8),
+             "gemma_300m": mp.GemmaConfig(width=expert_width, depth=depth, mlp_dim=2 * expert_width, num_heads=8, num_kv_heads=1, head_dim=8)}
+    inp, out = tiny_features(image_size, state_dim, action_dim)
+    cfg = PI05Config(input_features=inp, output_features=out, device="cpu", dtype="float32", paligemma_variant="gemma_2b",
+                     action_expert_variant="gemma_300m", image_resolution=(image_size, image_size), tokenizer_max_length=64,
+                     chunk_size=chunk, n_action_steps=chunk, max_state_dim=max_dim, max_action_dim=max_dim)
+    pali, expert = _tiny_gemma_classes(mp, vocab, image_size, vision_width=32)
+    with mock.patch.object(mp, "get_gemma_config", gemma.__getitem__), mock.patch.object(mp, "PaliGemmaForConditionalGenerationWithPiGemma", pali), \
+         mock.patch.object(mp, "PiGemmaForCausalLM", expert), torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed); return mp.PI05Policy(cfg)
+
+# %% ../nbs/02a_tiny.ipynb #e4394847
+def tiny_batch(policy,  # a policy from `tiny_smolvla` / `tiny_pi05` (its config gives the features)
+               batch_size: int = 2,
+               seed: int = 0,  # seed of the random images, state and actions
+               task: str = "pick up the cube"):
+    "A random training batch for `policy.forward`, with the prompt tokenized offline."
+    import numpy as np, torch
+    cfg, g = policy.config, torch.Generator().manual_seed(seed)
+    batch = {k: torch.rand(batch_size, *f.shape, generator=g) for k, f in cfg.image_features.items()}
+    state = torch.rand(batch_size, cfg.input_features["observation.state"].shape[0], generator=g) * 2 - 1
+    batch["observation.state"] = state
+    batch["action"] = torch.rand(batch_size, cfg.chunk_size, cfg.output_features["action"].shape[0], generator=g) * 2 - 1
+    if cfg.type == "pi05":
+        bins = np.digitize(state.numpy(), bins=np.linspace(-1, 1, 256 + 1)[:-1]) - 1
+        prompts = [f"Task: {task}, State: {' '.join(map(str, b))};\nAction: " for b in bins]
+    else: prompts = [task + "\n"] * batch_size
+    enc = tiny_tokenizer()(prompts, padding="max_length", max_length=cfg.tokenizer_max_length, truncation=True, return_tensors="pt")
+    batch["observation.language.tokens"], batch["observation.language.attention_mask"] = enc.input_ids, enc.attention_mask.bool()
+    return batch
