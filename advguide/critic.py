@@ -240,14 +240,19 @@ def load_checkpoint(critic: Critic, path: Path, gen: torch.Generator):
     gen.set_state(state["gens"][rank]); critic.gen.set_state(state["aloe_gen"])
     return state["step"], state["history"]
 
-# %% ../nbs/03_critic.ipynb #9a06b047
+# %% ../nbs/03_critic.ipynb #1e4ccaca
 class _DDP(nn.parallel.DistributedDataParallel):
     "DDP whose state_dict has the wrapped module's keys, so checkpoints are the same with or without distribution."
     def state_dict(self, *a, **k): return self.module.state_dict(*a, **k)
 
 def _rank_world() -> tuple[int, int]:
+    "(rank, world size); joins the process group that a launcher (torchrun, accelerate launch) set up in the environment."
     import torch.distributed as dist
-    return (dist.get_rank(), dist.get_world_size()) if dist.is_available() and dist.is_initialized() else (0, 1)
+    if not dist.is_available(): return 0, 1
+    if not dist.is_initialized() and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        if torch.cuda.is_available(): torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+    return (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
 
 def _wrap_ddp(critic: Critic, device):
     "Wrap the online networks in DDP (gradients averaged over ranks)."
@@ -255,7 +260,7 @@ def _wrap_ddp(critic: Critic, device):
     for name in ("q", "v"):
         if getattr(critic, name) is not None: setattr(critic, name, _DDP(getattr(critic, name), device_ids=ids))
 
-# %% ../nbs/03_critic.ipynb #faa37b07
+# %% ../nbs/03_critic.ipynb #a593bd6f
 def train_critic(table: pd.DataFrame,  # the chunk table
                  feats: ChunkFeatures,  # its per-chunk features (advguide.embed.chunk_features)
                  cfg: CriticConfig | None = None,  # configuration
@@ -268,19 +273,20 @@ def train_critic(table: pd.DataFrame,  # the chunk table
     "Train a critic; returns (critic, loss history)."
     cfg = cfg or CriticConfig()
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    rank, world = _rank_world()
+    if world > 1 and str(device) == "cuda": device = f"cuda:{torch.cuda.current_device()}"
     data = CriticData(table, feats, cfg, device)
     if cfg.method == "aloe" and sampler is None:
         demo = np.flatnonzero((table.source == "demo").to_numpy())
         sampler = LinearGaussianSampler().fit(data, demo if len(demo) > 1 else None)
     critic = Critic(cfg, data, sampler).to(device)
-    rank, world = _rank_world()
     gen = torch.Generator(device=device).manual_seed(cfg.seed + 1000 * rank)      # each rank draws its own batches
     path = Path(ckpt_dir) / "critic.pt" if ckpt_dir else None
     start, history = load_checkpoint(critic, path, gen) if path and path.is_file() else (0, [])
     if world > 1: _wrap_ddp(critic, device)
     from fastprogress.fastprogress import progress_bar
     end = min(cfg.updates, stop_at if stop_at is not None else cfg.updates)
-    bar = progress_bar(range(start, end), display=progress and end > start)
+    bar = progress_bar(range(start, end), display=progress and end > start and rank == 0)
     for step in bar:
         losses = critic.update(data.batch(torch.randint(data.n, (cfg.batch_size,), generator=gen, device=device)))
         history.append(losses)

@@ -9,8 +9,9 @@ from advguide.critic import CriticConfig, train_critic, chain_dataset
 CFG = dict(method="iql", arch="mlp", action_group=1, updates=6, batch_size=32, checkpoint_every=3)
 
 def worker(rank, world, port, ckpt, out):
-    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
-    tab, feats = chain_dataset(30, seed=0)
+    import os                                                   # the environment a launcher (torchrun, accelerate) sets up;
+    os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    tab, feats = chain_dataset(30, seed=0)                      # train_critic joins the process group itself
     critic, hist = train_critic(tab, feats, CriticConfig(**CFG), ckpt_dir=ckpt, device="cpu", progress=False)
     flat = torch.cat([p.detach().flatten() for p in critic.q.parameters()] + [p.detach().flatten() for p in critic.v.parameters()])
     gathered = [torch.zeros_like(flat) for _ in range(world)]; dist.all_gather(gathered, flat)
