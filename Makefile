@@ -1,4 +1,4 @@
-# advguide: the two README commands (`make tour`, `make test`) set up .venv themselves.
+# advguide: the two README commands (`make figures`, `make test`) set up .venv themselves.
 SHELL := /bin/bash
 VENV := .venv
 STAMP := $(VENV)/.installed
@@ -32,3 +32,9 @@ example: $(STAMP)
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_chunks.py
 	$(VENV)/bin/python benchmarks/bench_numerics.py
+	$(VENV)/bin/python benchmarks/bench_critic.py
+
+## regenerate the paper's figures and tables into figures/ (every nbs/figures/*.ipynb under papermill)
+.PHONY: figures
+figures: $(STAMP)
+	$(VENV)/bin/python .ci/figures.py
