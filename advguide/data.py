@@ -186,10 +186,10 @@ def _as_bool(values, name: str, root) -> np.ndarray:
     if v.dtype.kind in "iuf" and np.all((v == 0) | (v == 1)): return v.astype(bool)
     raise DatasetError(f"{root}: {name!r} must be boolean (0/1), got values like {v[~np.isin(v, [0, 1])][:3] if v.dtype.kind in 'iuf' else v[:3]}")
 
-# %% ../nbs/00_data.ipynb #84fed79c
-def _labels(root, cols, starts, lengths, ep_ids, source, success, episodes):
-    "Per-episode source codes and success flags, from a constant, the episode table or a frame column."
-    table, n = _episode_table(episodes, root), len(ep_ids)
+# %% ../nbs/00_data.ipynb #cfda0ca7
+def _labels(root, cols, starts, lengths, ep_ids, source, success, table):
+    "Per-episode source codes and success flags, from a constant, the episode table (`_episode_table`) or a frame column."
+    n = len(ep_ids)
     if source is not None: src = _source_codes(np.array([source] * n), f"{root}: source")
     elif (v := _per_episode(table, "source", ep_ids, root)) is not None: src = _source_codes(v, f"{root}: episode table")
     elif "source" in cols: src = _source_codes(_episode_value(cols["source"], starts, lengths, ep_ids, "source", root), f"{root}: column 'source'")
@@ -200,14 +200,14 @@ def _labels(root, cols, starts, lengths, ep_ids, source, success, episodes):
     else: raise DatasetError(f"{root}: success label missing; pass success=True|False, an episodes table with 'success', or a success column")
     return src, ok
 
-# %% ../nbs/00_data.ipynb #2c6a9a2e
-def _read_for_chunks(root, source_col, success_col, human_col, subtask_col, extra, source, success, episodes):
+# %% ../nbs/00_data.ipynb #f3877554
+def _read_for_chunks(root, source_col, success_col, human_col, subtask_col, extra, source, success, table):
     "Read just the frame columns the chunk table needs; optional label columns are read only when present."
     info, root = read_info(root), Path(root)
     have = set(pq.read_schema(_parquet_files(root, "data")[0]).names)
     want = {"episode_index": "episode_index", "frame_index": "frame_index", "index": "index"}
     if "task_index" in have: want["task_index"] = "task_index"
-    need_src = source is None and (episodes is None or "source" not in _episode_table(episodes, root).columns)
+    need_src = source is None and (table is None or "source" not in table.columns)
     if need_src and source_col not in have:
         raise DatasetError(f"{root}: missing column {source_col!r} and no source label given; pass source='demo'|'rollout'|'takeover' or an episodes table")
     for key, col in (("source", source_col if need_src else None), ("success", success_col if success is None else None),
@@ -243,12 +243,13 @@ def _chunk_ends(rows, starts, lengths, chunk_len):
     ep_end = np.repeat(starts + lengths, lengths)[rows]
     return np.minimum(rows + chunk_len, ep_end)
 
-# %% ../nbs/00_data.ipynb #34bc96a5
+# %% ../nbs/00_data.ipynb #4bc9de62
 def _chunks_of(root, chunk_len=30, partial="keep", human_rule="majority", source=None, success=None, episodes=None,
                source_col="source", success_col="success", human_col="intervention", subtask_col="subtask", extra=None):
     "The chunk table of the one dataset at `root` (see `load_chunks`)."
     extra = dict(extra or {})
-    info, cols = _read_for_chunks(root, source_col, success_col, human_col, subtask_col, extra, source, success, episodes)
+    table = _episode_table(episodes, root)                       # read the label table once
+    info, cols = _read_for_chunks(root, source_col, success_col, human_col, subtask_col, extra, source, success, table)
     ep, fr = cols["episode_index"].astype(np.int64), cols["frame_index"].astype(np.int64)
     starts, lengths = frame_layout(ep, fr, root)
     ep_ids = ep[starts]
@@ -259,7 +260,7 @@ def _chunks_of(root, chunk_len=30, partial="keep", human_rule="majority", source
     if np.any(mlen != lengths):
         i = int(np.flatnonzero(mlen != lengths)[0])
         raise DatasetError(f"{root}: episode {int(ep_ids[i])} has {lengths[i]} frames but meta/episodes says {mlen[i]}")
-    src, ok = _labels(root, cols, starts, lengths, ep_ids, source, success, episodes)
+    src, ok = _labels(root, cols, starts, lengths, ep_ids, source, success, table)
     rows = chunk_starts(fr, starts, lengths, chunk_len, partial)
     ep_of_row = np.repeat(np.arange(len(starts)), lengths)
     kept = np.unique(ep_of_row[rows])

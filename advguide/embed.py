@@ -172,7 +172,7 @@ def _state_actions(root, table: pd.DataFrame, chunk_len: int, state_key: str, ac
     rows = start[:, None] + np.minimum(steps, n[:, None] - 1)
     return st[start], ac[rows], mask
 
-# %% ../nbs/02_embed.ipynb #59e61dc4
+# %% ../nbs/02_embed.ipynb #68d0d2b5
 def chunk_features(root,  # the LeRobot dataset the table was built from (one dataset)
                    table: pd.DataFrame,  # its chunk table (`advguide.data.load_chunks`)
                    encoder=None,  # an encoder with .name, .dim, .encode(images); default PixelEncoder(8)
@@ -186,10 +186,10 @@ def chunk_features(root,  # the LeRobot dataset the table was built from (one da
     cams = cameras or camera_keys(root)
     C = int(table.attrs.get("chunk_len", table.n_frames.max()))
     idx = table["index"].to_numpy()
-    key = hashlib.sha256(idx.tobytes()).hexdigest()[:12]
+    key = f"{fingerprint(root)}-{hashlib.sha256(idx.tobytes()).hexdigest()[:12]}-{encoder.name}" if cache_dir else None
     embs = []
     for cam in progress_bar(cams, display=len(idx) > 5000):
-        path = Path(cache_dir) / f"{fingerprint(root)}-{key}-{encoder.name}-{cam}.npy" if cache_dir else None
+        path = Path(cache_dir) / f"{key}-{cam}.npy" if cache_dir else None
         embs.append(_cached(path, lambda: encoder.encode(chunk_frames(root, idx, cam)).astype(np.float32)))
     st, ac, mask = _state_actions(root, table, C, state_key, action_key)
     feats = ChunkFeatures(np.stack(embs, 1), st, ac, mask, cams)
