@@ -111,7 +111,7 @@ class SmolVLMEncoder:
             out.append(feats.reshape(len(ims), -1, feats.shape[-1]).mean(1).float().cpu().numpy())
         return np.concatenate(out) if out else np.zeros((0, self.dim), np.float32)
 
-# %% ../nbs/02_embed.ipynb #bcda2724
+# %% ../nbs/02_embed.ipynb #68fb0d26
 def camera_keys(root) -> list[str]:
     "Image/video feature names of a LeRobot dataset, in schema order."
     info = json.loads((Path(root) / "meta" / "info.json").read_text())
@@ -126,11 +126,18 @@ def chunk_frames(root, index: np.ndarray, camera: str) -> np.ndarray:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
         ds = LeRobotDataset("advguide/frames", root=root)
         return np.stack([(ds[int(i)][camera].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for i in index])
-    files = sorted((Path(root) / "data").glob("**/*.parquet"))
-    col = pa.concat_tables([pq.read_table(f, columns=[camera, "index"]) for f in files])
-    pos = np.searchsorted(col.column("index").to_numpy(), index)
-    cells = col.column(camera).take(pos).to_pylist()
-    return np.stack([np.asarray(Image.open(io.BytesIO(c["bytes"])).convert("RGB")) for c in cells])
+    want, out = np.asarray(index), {}
+    for f in sorted((Path(root) / "data").glob("**/*.parquet")):        # one row group in memory at a time
+        pf = pq.ParquetFile(f)
+        for g in range(pf.num_row_groups):
+            rows = pf.read_row_group(g, columns=["index"]).column("index").to_numpy()
+            hit = np.flatnonzero(np.isin(rows, want))
+            if not len(hit): continue
+            cells = pf.read_row_group(g, columns=[camera]).column(camera).take(hit).to_pylist()
+            out.update({int(rows[h]): np.asarray(Image.open(io.BytesIO(c["bytes"])).convert("RGB")) for h, c in zip(hit, cells)})
+    missing = [int(i) for i in want if int(i) not in out]
+    if missing: raise ValueError(f"{root}: frame index {missing[0]} not found in data/")
+    return np.stack([out[int(i)] for i in want])
 
 # %% ../nbs/02_embed.ipynb #551becbb
 @dataclass

@@ -22,3 +22,14 @@ def test_chunk_features_rejects_nan_embeddings(tmp_path):
         def encode(self, images): return np.full((len(images), 3), np.nan, np.float32)
     tab = load_synth(example_root()).iloc[:5]
     with pytest.raises(ValueError, match="NaN"): chunk_features(example_root(), tab, Bad())
+
+def test_chunk_frames_match_lerobot_decoding():
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from advguide.data import example_root
+    from advguide.embed import chunk_frames
+    ds = LeRobotDataset("advguide/example", root=example_root())
+    idx = np.array([0, 95, 31, 1200])
+    got = chunk_frames(example_root(), idx, "observation.images.left_wrist")
+    for g, i in zip(got, idx):
+        ref = (ds[int(i)]["observation.images.left_wrist"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+        np.testing.assert_array_equal(g, ref)
