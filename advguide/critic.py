@@ -156,7 +156,7 @@ class LinearGaussianSampler:
         eps = torch.randn((len(img), k, mean.shape[-1]), generator=generator, device=img.device)
         return torch.minimum(torch.maximum(mean + eps * self.noise, self.lo), self.hi).reshape(len(img), k, *self.shape)
 
-# %% ../nbs/03_critic.ipynb #38c2948b
+# %% ../nbs/03_critic.ipynb #3d6419e7
 class Critic(nn.Module):
     "Q / V networks with EMA targets for one of `METHODS`."
     def __init__(self, cfg: CriticConfig, data: CriticData, sampler=None):
@@ -172,6 +172,14 @@ class Critic(nn.Module):
         opt = lambda m: torch.optim.AdamW(m.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay) if m is not None else None
         self.opt_q, self.opt_v = opt(self.q), opt(self.v)
         self.gen = torch.Generator(device=data.img.device).manual_seed(cfg.seed + 1)   # ALOE's action sampling
+        self.act_shape = tuple(data.act.shape[1:])
+
+def _sample(self, img, state, k: int, gen=None) -> torch.Tensor:
+    "k policy-sampled action chunks per observation, in Q's grouped action layout (any sampler returning (B, k, C, A) works)."
+    a = self.sampler(img, state, k, self.gen if gen is None else gen)
+    return a.reshape(len(img), k, *self.act_shape)
+
+Critic._sample = _sample
 
 # %% ../nbs/03_critic.ipynb #0730d80c
 def _step(self, net, opt, loss):
@@ -187,13 +195,13 @@ def _ema(self):
 
 Critic._step, Critic._ema = _step, _ema
 
-# %% ../nbs/03_critic.ipynb #7aa9617f
+# %% ../nbs/03_critic.ipynb #3bc228af
 def update(self, b: dict) -> dict:
     "One gradient step of Q and/or V on batch `b`; returns the losses."
     cfg, out = self.cfg, {}
     if self.q is not None:
         with torch.no_grad():
-            if cfg.method == "aloe": cont = self.q_target(b["next_img"], b["next_state"], self.sampler(b["next_img"], b["next_state"], 1, self.gen)[:, 0])
+            if cfg.method == "aloe": cont = self.q_target(b["next_img"], b["next_state"], self._sample(b["next_img"], b["next_state"], 1)[:, 0])
             else: cont = self.v_target(b["next_img"], b["next_state"])
             y = b["reward"] + cfg.gamma * (1 - b["done"]) * cont                  # Eq. 1
         lq = td_loss(self.q(b["img"], b["state"], b["act"]), y); self._step(self.q, self.opt_q, lq); out["q_loss"] = lq.item()
@@ -294,7 +302,7 @@ def train_critic(table: pd.DataFrame,  # the chunk table
     critic.data = data
     return critic, history
 
-# %% ../nbs/03_critic.ipynb #d64424d6
+# %% ../nbs/03_critic.ipynb #0c14cbee
 @torch.no_grad()
 def critic_outputs(critic: Critic, batch_size: int = 4096) -> pd.DataFrame:
     "Per-row q, v, v_target of a trained critic (aligned with the chunk table it was trained on)."
@@ -305,7 +313,7 @@ def critic_outputs(critic: Critic, batch_size: int = 4096) -> pd.DataFrame:
         img, st, act = data.img[idx], data.state[idx], data.act[idx]
         cols["q"].append(critic.q(img, st, act) if critic.q is not None else torch.full((len(idx),), float("nan")))
         if cfg.method == "aloe":
-            a = critic.sampler(img, st, cfg.policy_samples, gen); k = a.shape[1]
+            a = critic._sample(img, st, cfg.policy_samples, gen); k = a.shape[1]
             rep = lambda x: x.repeat_interleave(k, 0)
             flat = a.reshape(len(idx) * k, *a.shape[2:])
             cols["v"].append(critic.q(rep(img), rep(st), flat).reshape(-1, k).mean(1))

@@ -18,12 +18,12 @@ from .data import atomic_path
 __all__ = ['LITE0_BLOCKS', 'PixelEncoder', 'EfficientNetLite0Encoder', 'SmolVLMEncoder', 'camera_keys', 'chunk_frames',
            'ChunkFeatures', 'fingerprint', 'chunk_features', 'policy_fingerprint', 'PolicyEncoder']
 
-# %% ../nbs/02_embed.ipynb #a462d7f1
+# %% ../nbs/02_embed.ipynb #daac2cc4
 class PixelEncoder:
     "Downsampled RGB pixels in [0, 1] as the embedding (no weights)."
     def __init__(self, size: int = 8): self.size, self.name, self.dim = size, f"pixels{size}", size * size * 3
     def encode(self, images: np.ndarray) -> np.ndarray:
-        x = torch.as_tensor(np.asarray(images)).permute(0, 3, 1, 2).float() / 255
+        x = torch.as_tensor(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float() / 255
         return torch.nn.functional.interpolate(x, size=(self.size, self.size), mode="area").flatten(1).numpy()
 
 # %% ../nbs/02_embed.ipynb #44a29305
