@@ -33,8 +33,15 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_chunks.py
 	$(VENV)/bin/python benchmarks/bench_numerics.py
 	$(VENV)/bin/python benchmarks/bench_critic.py
+	$(VENV)/bin/python benchmarks/bench_actor.py
+	MUJOCO_GL=egl $(VENV)/bin/python benchmarks/bench_sim.py
 
 ## regenerate the paper's figures and tables into figures/ (every nbs/figures/*.ipynb under papermill)
 .PHONY: figures
 figures: $(STAMP)
 	$(VENV)/bin/python .ci/figures.py
+
+## the simulated study from nothing (data, critics, calibration, actors, trials): writes data/sim/, resumable
+.PHONY: study
+study: $(STAMP)
+	MUJOCO_GL=egl $(VENV)/bin/papermill nbs/study/sim_study.ipynb data/sim/sim_study.ipynb --cwd . -p out_dir data/sim -p work_dir data/sim/_work

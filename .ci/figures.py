@@ -3,16 +3,29 @@
     python .ci/figures.py                                  # all figure notebooks, their defaults, into figures/
     python .ci/figures.py --only rq1_diagnostics -p n_boot 2000 -p seed 0 1 2   # a sweep: one run per seed
     python .ci/figures.py --dry-run ...                    # print the runs, execute nothing
+    python .ci/figures.py --no-sim                         # the default runs only, not the simulated study's renderings
 
 Executed copies go to figures/_runs/ (git-ignored). A parameter given several values is swept (the product over all
 swept parameters): each run of a sweep writes to its own folder figures/_runs/<notebook>/<swept name>-<value>_.../ (outputs
 and the executed notebook) unless `-p out_dir ...` is given. The first failing notebook stops the run with its error
-and the path of its executed copy (exit status 1). `make figures` runs this with the defaults."""
+and the path of its executed copy (exit status 1). `make figures` runs this with the defaults.
+
+After the default runs come the simulated study's renderings, one for each input of it that exists under data/sim/
+(or --sim-dir): rq1_diagnostics from rq1.csv (results_csv, name sim_rq1_diagnostics), table2_eta2 from eta2.csv
+(pipeline_eta2, pipeline_name sim_table2_eta2) and table3_policy from trials.csv (trials_csv, name sim_table3_policy),
+into figures/sim_*; executed copies figures/_runs/sim_<notebook>.ipynb. The ablation notebook's defaults already read
+data/sim/ (it writes figures/ablation.* there, nothing without them); with another --sim-dir it gets a run of its own.
+Single-valued -p parameters apply to these runs too; a sweep runs no sim renderings."""
 import argparse, ast, itertools, os, sys, time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 NBS, FIGURES = ROOT / "nbs" / "figures", ROOT / "figures"
+SIM_DIR = ROOT / "data" / "sim"
+SIM = (("rq1_diagnostics", {"results_csv": "rq1.csv"}, {"name": "sim_rq1_diagnostics"}),
+       ("table2_eta2", {"pipeline_eta2": "eta2.csv"}, {"pipeline_name": "sim_table2_eta2"}),
+       ("table3_policy", {"trials_csv": "trials.csv"}, {"name": "sim_table3_policy"}),
+       ("ablation", {"trials_csv": "trials.csv", "ablation_csv": "ablation.csv"}, {}))  # notebook, {parameter: input file}, fixed parameters
 
 def value(s: str):
     "A command-line parameter value: a Python literal (2000, 0.5, None, True, 'x') or else the string itself."
@@ -45,6 +58,24 @@ def plan(nbs: list, grid: list, runs_dir: Path) -> list[tuple]:
             runs.append((nb, p, out))
     return runs
 
+def shown(p: Path) -> str:
+    "A path relative to the repository when it is inside it (as the notebooks print it), else absolute."
+    p = p.resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p)
+
+def sim_plan(nbs: list, grid: list, runs_dir: Path, sim_dir: Path) -> tuple[list, list]:
+    "(notebook, parameters, executed-copy path) of each simulated-study rendering whose inputs exist, and notes on those skipped."
+    if any(len(v) > 1 for _, v in grid): return [], ["sim renderings: skipped in a sweep"]
+    fixed, runs, notes = {k: v[0] for k, v in grid}, [], []
+    for nb in nbs:
+        for stem, inputs, params in SIM:
+            if nb.stem != stem or (stem == "ablation" and sim_dir.resolve() == SIM_DIR.resolve()): continue   # ablation: its defaults read data/sim
+            files = {k: sim_dir / f for k, f in inputs.items()}
+            gone = [shown(f) for f in files.values() if not f.is_file()]
+            if gone: notes.append(f"sim rendering of {nb.stem}: skipped, no {', '.join(gone)}"); continue
+            runs.append((nb, {**fixed, **{k: shown(f) for k, f in files.items()}, **params}, runs_dir / f"sim_{nb.name}"))
+    return runs, notes
+
 def stamps(folder: Path) -> dict:
     "Modification time (ns) of each file directly in `folder`."
     return {p: p.stat().st_mtime_ns for p in folder.glob("*") if p.is_file()} if folder.is_dir() else {}
@@ -68,13 +99,20 @@ def main(argv=None):
     ap.add_argument("--runs-dir", type=Path, default=FIGURES / "_runs", help="where executed copies go (default figures/_runs)")
     ap.add_argument("--kernel", default="python3", help="Jupyter kernel (default python3, the venv's)")
     ap.add_argument("--dry-run", action="store_true", help="print the runs and exit")
+    ap.add_argument("--no-sim", action="store_true", help="skip the simulated study's renderings (figures/sim_*)")
+    ap.add_argument("--sim-dir", type=Path, default=SIM_DIR, help="the simulated study's outputs (default data/sim)")
     a = ap.parse_args(argv)
     grid = []
     for p in a.param:
         if len(p) < 2: ap.error(f"-p {p[0]}: give a value")
         grid.append((p[0], [value(v) for v in p[1:]]))
     if len({k for k, _ in grid}) < len(grid): ap.error("a parameter is given twice; list all its values after one -p")
-    runs = plan(notebooks(a.only), grid, a.runs_dir.resolve())
+    nbs = notebooks(a.only)
+    runs = plan(nbs, grid, a.runs_dir.resolve())
+    if not a.no_sim:
+        sim, notes = sim_plan(nbs, grid, a.runs_dir.resolve(), a.sim_dir)
+        runs += sim
+        for n in notes: print(n, file=sys.stderr)
     if a.dry_run:
         for nb, p, out in runs: print(f"{nb.relative_to(ROOT)} {p} -> {out}")
         return

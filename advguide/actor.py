@@ -94,7 +94,7 @@ def lr_factor(step: int, cfg: ActorConfig) -> float:
     p = min(1.0, (step - cfg.warmup) / max(1, cfg.updates - cfg.warmup))
     return cfg.min_lr + (1 - cfg.min_lr) * 0.5 * (1 + math.cos(math.pi * p))
 
-# %% ../nbs/09_actor.ipynb #1993b5bb
+# %% ../nbs/09_actor.ipynb #1f4baa44
 def time_embedding(t: torch.Tensor, dim: int, min_period: float = 4e-3, max_period: float = 4.0) -> torch.Tensor:
     "Sine-cosine embedding (B, dim) of flow times t, with periods spaced geometrically (pi0.5's)."
     frac = torch.linspace(0, 1, dim // 2, device=t.device)
@@ -102,7 +102,7 @@ def time_embedding(t: torch.Tensor, dim: int, min_period: float = 4e-3, max_peri
     return torch.cat([ang.sin(), ang.cos()], -1)
 
 class VelocityNet(nn.Module):
-    "MLP velocity field v(o, x_t, t) over flattened action chunks."
+    "MLP velocity field v(o, x_t, t) = x_t + f(o, x_t, t) over flattened action chunks."
     def __init__(self, obs_dim: int, chunk: int, act_dim: int, cfg: ActorConfig):
         super().__init__()
         self.shape, self.time_dim, d, layers = (chunk, act_dim), cfg.time_dim, obs_dim + chunk * act_dim + cfg.time_dim, []
@@ -111,7 +111,7 @@ class VelocityNet(nn.Module):
 
     def forward(self, obs, x_t, t):
         h = torch.cat([obs, x_t.flatten(1), time_embedding(t, self.time_dim)], 1)
-        return self.net(h).reshape(len(obs), *self.shape)
+        return x_t + self.net(h).reshape(len(obs), *self.shape)
 
 # %% ../nbs/09_actor.ipynb #99b972e3
 class ActorData:

@@ -22,14 +22,14 @@ from .data import SOURCES, atomic_dir, load_chunks
 from .trials import CONDITIONS, load_trials
 
 # %% auto #0
-__all__ = ['FPS', 'ACTION_DIM', 'STATE_DIM', 'TASK_NAMES', 'SUBTASKS', 'TASK_TEXT', 'MAX_STEPS', 'WORKSPACE', 'PRIVILEGED',
-           'PHASE_SPLIT', 'LOST', 'HOME', 'PICK_R', 'PICK_L', 'MEET_L', 'MEET', 'HELD', 'check_task', 'qmul', 'qconj',
-           'qaxis', 'qrot', 'qangle', 'qtoward', 'yaw_of', 'ee_pose', 'AlohaEE', 'check_action', 'make_env', 'advance',
-           'completed_subtasks', 'object_status', 'Progress', 'ExpertConfig', 'held', 'Expert', 'RandomPolicy',
-           'Operator', 'policy_view', 'check_chunk', 'rollout', 'HoldPolicy', 'collect', 'features', 'write_dataset',
-           'load_sim', 'run_trials']
+__all__ = ['FPS', 'ACTION_DIM', 'STATE_DIM', 'TASK_NAMES', 'SUBTASKS', 'TASK_TEXT', 'MAX_STEPS', 'WORKSPACE', 'MAX_SPEED',
+           'MAX_TURN', 'PRIVILEGED', 'PHASE_SPLIT', 'LOST', 'HOME', 'PICK_R', 'PICK_L', 'MEET_L', 'MEET', 'HELD',
+           'check_task', 'qmul', 'qconj', 'qaxis', 'qrot', 'qangle', 'qtoward', 'yaw_of', 'ee_pose', 'AlohaEE',
+           'check_action', 'make_env', 'advance', 'completed_subtasks', 'object_status', 'Progress', 'ExpertConfig',
+           'held', 'Expert', 'RandomPolicy', 'Operator', 'policy_view', 'check_chunk', 'rollout', 'HoldPolicy',
+           'collect', 'features', 'write_dataset', 'load_sim', 'run_trials']
 
-# %% ../nbs/12_sim.ipynb #b06d9449
+# %% ../nbs/12_sim.ipynb #80311bd0
 FPS = 50  # control rate, Hz (gym-aloha's DT = 0.02 s)
 ACTION_DIM = 16  # [left xyz, left quat wxyz, left grip, right xyz, right quat wxyz, right grip]
 STATE_DIM = 14  # qpos: per arm 6 joints + normalized gripper opening
@@ -40,6 +40,7 @@ TASK_TEXT = {"transfer": "pick up the cube with the right arm and hand it over t
              "insertion": "pick up the socket and the peg and insert the peg into the socket"}  # language instructions
 MAX_STEPS = {"transfer": 500, "insertion": 600}  # timeout: at least the longest expert demo (327 / 571 steps over 20 seeds)
 WORKSPACE = np.array([[-0.45, 0.45], [0.15, 0.85], [0.0, 0.45]])  # x, y, z limits of gripper targets, m
+MAX_SPEED, MAX_TURN = 0.5, 5.0  # rate limits of the gripper targets: m/s and rad/s (the expert moves at 0.25 and 2.5)
 PRIVILEGED = ("objects", "stage")  # observation keys only the expert and the bookkeeping may read
 _XML = {"transfer": "bimanual_viperx_end_effector_transfer_cube.xml", "insertion": "bimanual_viperx_end_effector_insertion.xml"}
 
@@ -178,13 +179,23 @@ def check_action(action) -> np.ndarray:
         a[o + 7] = np.clip(a[o + 7], 0, 1)
     return a
 
-# %% ../nbs/12_sim.ipynb #eeeab20d
+# %% ../nbs/12_sim.ipynb #9188f76b
+def _limit(self, action: np.ndarray) -> np.ndarray:
+    "`action` with each gripper target moved at most MAX_SPEED / MAX_TURN per step from the current target (a real arm's rate limit)."
+    a, d = np.array(action, dtype=np.float64), self.physics.data
+    for arm, o in ((0, 0), (1, 8)):
+        step = a[o:o + 3] - d.mocap_pos[arm]
+        n = np.linalg.norm(step); cap = MAX_SPEED * DT
+        if n > cap: a[o:o + 3] = d.mocap_pos[arm] + step * cap / n
+        a[o + 3:o + 7] = qtoward(np.array(d.mocap_quat[arm]), a[o + 3:o + 7], MAX_TURN * DT)
+    return a
+
 def _step(self, action):
-    "Apply `action` for one control step; returns (obs, staged reward, terminated, truncated, info)."
-    ts = self._env.step(check_action(action))
+    "Apply `action` (validated, rate-limited) for one control step; returns (obs, staged reward, terminated, truncated, info)."
+    ts = self._env.step(self.limit(check_action(action)))
     self.t += 1; self.stage = int(ts.reward)
     return self.observe(), float(self.stage), self.stage == self.n_subtasks, self.t >= self.max_steps, {"stage": self.stage}
-AlohaEE.step = _step
+AlohaEE.limit, AlohaEE.step = _limit, _step
 
 # %% ../nbs/12_sim.ipynb #2a4e07a3
 def _render_cameras(self, cameras=None, image_size=None) -> dict:
@@ -239,9 +250,9 @@ def object_status(task: str, objects: np.ndarray) -> str:
         if low and (np.any(pos[:2] < HOME[task][:, 0]) or np.any(pos[:2] > HOME[task][:, 1])): worst = "displaced"
     return worst
 
-# %% ../nbs/12_sim.ipynb #75ac82ed
+# %% ../nbs/12_sim.ipynb #8a144521
 class Progress:
-    "Ordered sub-task bookkeeping of one episode: `completed`, and `failure` ('' / 'out_of_order' / 'lost')."
+    "Ordered sub-task bookkeeping of one episode: `completed`, and `failure` ('' / 'out_of_order' / 'lost'; rollout adds 'unstable')."
     def __init__(self, task: str):
         self.task, self.n = check_task(task), len(SUBTASKS[task])
         self.completed, self.failure = 0, ""
@@ -541,7 +552,7 @@ class _Recorder:
         out["images"] = {c: np.stack(v) for c, v in self.images.items()}
         return out
 
-# %% ../nbs/12_sim.ipynb #d790ab81
+# %% ../nbs/12_sim.ipynb #43e70710
 def rollout(env: AlohaEE,  # the env (its task, cameras and image size are used)
             policy,  # obs -> action chunk (H, 16); optional `reset(seed)`
             seed: int = 0,  # initial condition (and seed of the policy's and operator's resets)
@@ -571,9 +582,12 @@ def rollout(env: AlohaEE,  # the env (its task, cameras and image size are used)
         else:
             if not queue: queue = list(check_chunk(policy(obs if privileged else policy_view(obs)))[:execute])
             a = queue.pop(0)
-        rec.add(images, state=obs["qpos"], ee=obs["ee"], action=check_action(a), rendered=fresh, stage=obs["stage"],
+        a = env.limit(check_action(a))                                   # record what is executed
+        rec.add(images, state=obs["qpos"], ee=obs["ee"], action=a, rendered=fresh, stage=obs["stage"],
                 completed=prog.completed, intervention=human or source == "demo", reward=0.0)
-        obs, r, *_ = env.step(a)
+        try: obs, r, *_ = env.step(a)
+        except control.PhysicsError:                                      # unstable contact: the episode cannot go on
+            rec.d["reward"][-1] = float(prog.completed); prog.failure = prog.failure or "unstable"; termination = "failure"; break
         rec.d["reward"][-1] = r
         prog.update(int(r), obs["objects"])
         if prog.done: termination = "success"; break

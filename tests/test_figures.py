@@ -1,25 +1,29 @@
 """The figure notebooks under nbs/figures, each executed by papermill with its defaults into a temporary out_dir, and
 their outputs checked: figures (non-empty PNG and PDF), Table II's and Table III's numbers against the paper's, the
-Stage I CSV's shape and intervals; and the runner .ci/figures.py (sweep plan, failing loudly)."""
+Stage I CSV's shape and intervals; the simulated study's renderings from tiny fake CSVs in the data/sim schema (their
+tables' contents); and the runner .ci/figures.py (sweep and sim plans, failing loudly)."""
 import os, subprocess, sys
 from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-from advguide.figures import CONFIGS, CALIBRATIONS
-from advguide.trials import TASKS, CONDITIONS, paper_root, round_half_up
+from advguide.figures import ABLATIONS, CONFIGS, CALIBRATIONS
+from advguide.trials import TASKS, CONDITIONS, paper_root, round_half_up, wilson
 
 ROOT = Path(__file__).resolve().parents[1]
-NOTEBOOKS = ("table2_eta2", "table3_policy", "rq1_diagnostics", "sample_contrast")
+NOTEBOOKS = ("table2_eta2", "table3_policy", "rq1_diagnostics", "sample_contrast", "ablation")
+DEFAULT_RUNS = NOTEBOOKS[:4]  # ablation's defaults read data/sim, which may or may not exist: tested on fake data below
+SIM_TASKS = ("transfer", "insertion")
+SIM_CONDITIONS = (*CONDITIONS, *(c for c in ABLATIONS if c != "Weight"))
 
-def execute(name: str, out_dir: Path, **params) -> Path:
-    "Run nbs/figures/<name>.ipynb under papermill (the venv's python3 kernel) with out_dir and `params`."
+def execute(notebook: str, out_dir: Path, **params) -> Path:
+    "Run nbs/figures/<notebook>.ipynb under papermill (the venv's python3 kernel) with out_dir and `params`."
     import papermill as pm
-    out = out_dir / "_runs" / f"{name}.ipynb"; out.parent.mkdir(parents=True, exist_ok=True)
+    out = out_dir / "_runs" / f"{params.get('name', notebook)}.ipynb"; out.parent.mkdir(parents=True, exist_ok=True)
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("PATH", str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
         mp.setenv("MPLBACKEND", "Agg"); mp.setenv("HF_HUB_OFFLINE", "1")
-        pm.execute_notebook(str(ROOT / "nbs" / "figures" / f"{name}.ipynb"), str(out), parameters={"out_dir": str(out_dir), **params},
+        pm.execute_notebook(str(ROOT / "nbs" / "figures" / f"{notebook}.ipynb"), str(out), parameters={"out_dir": str(out_dir), **params},
                             kernel_name="python3", cwd=str(ROOT), progress_bar=False)
     return out
 
@@ -27,7 +31,7 @@ def execute(name: str, out_dir: Path, **params) -> Path:
 def outputs(tmp_path_factory):
     "Every figure notebook run once with its defaults into one temporary folder."
     d = tmp_path_factory.mktemp("figures")
-    for name in NOTEBOOKS: execute(name, d)
+    for name in DEFAULT_RUNS: execute(name, d)
     return d
 
 def check_figure(d: Path, name: str):
@@ -100,6 +104,114 @@ def test_sample_contrast_pairs(outputs):
     # an intervention's policy window ends right before its takeover window starts
     iv = s[s.kind == "intervention"]
     assert (iv.red_frames.str.split().str[-1].astype(int) < iv.green_frames.str.split().str[0].astype(int)).all()
+
+def fake_sim(d: Path, n_trials: int = 6) -> dict:
+    "Tiny CSVs in the data/sim schema under `d` (rq1, eta2, trials, ablation); returns their paths."
+    d.mkdir(parents=True, exist_ok=True); rng = np.random.default_rng(0)
+    rq1 = pd.DataFrame([dict(task=t, critic=c, advantage=a, diagnostic=g, value=v, low=v - 0.05, high=v + 0.05, ci="bca", n_boot=500, units=40 + 10 * i, skipped=0)
+                        for i, t in enumerate(SIM_TASKS) for g in ("R_int", "R_prog", "GT") for (c, a), v in zip(CONFIGS, rng.uniform(0.55, 0.9, 7).round(3))])
+    eta2 = pd.DataFrame([dict(calibration=c, task=t, eta2=round(0.1 / (k + 1) + 0.01 * i, 4)) for i, t in enumerate(SIM_TASKS) for k, c in enumerate(CALIBRATIONS)])
+    k = rng.integers(0, 5, len(SIM_TASKS) * len(SIM_CONDITIONS) * n_trials)
+    trials = pd.DataFrame([dict(task=t, condition=c, trial=i + 1, init_id=i) for t in SIM_TASKS for c in SIM_CONDITIONS for i in range(n_trials)])
+    trials = trials.assign(completed=k, n_subtasks=4, success=k == 4, termination=np.where(k == 4, "success", "timeout"),
+                           failure=np.where(k == 4, "", "drop"), steps=100, intervention_frac=0.0)
+    kind = dict(zip(ABLATIONS, ["construction"] * 3 + ["reference"] + ["calibration"] * 2))
+    abl = pd.DataFrame([dict(task=t, condition=c, kind=kind[c], critic=c.split(" · ")[1].split()[0] if kind[c] == "construction" else "IQL",
+                             advantage="Q-V" if kind[c] == "construction" else "n-step TD", calibration=c.split(" · ")[1] if kind[c] == "calibration" else "Value",
+                             R_int=0.6 + 0.02 * i, R_prog=0.8 + 0.01 * i + 0.05 * j, eta2=0.02 * (i + 1) + 0.01 * j) for j, t in enumerate(SIM_TASKS) for i, c in enumerate(ABLATIONS)])
+    out = {n: d / f"{n}.csv" for n in ("rq1", "eta2", "trials", "ablation")}
+    for n, f in (("rq1", rq1), ("eta2", eta2), ("trials", trials), ("ablation", abl)): f.to_csv(out[n], index=False)
+    return out
+
+@pytest.fixture(scope="module")
+def sim(tmp_path_factory):
+    "The simulated study's renderings of fake data/sim CSVs, as .ci/figures.py runs them, into one temporary folder."
+    d = tmp_path_factory.mktemp("sim"); src = fake_sim(d / "data")
+    execute("rq1_diagnostics", d, results_csv=str(src["rq1"]), name="sim_rq1_diagnostics")
+    execute("table2_eta2", d, pipeline_eta2=str(src["eta2"]), pipeline_name="sim_table2_eta2")
+    execute("table3_policy", d, trials_csv=str(src["trials"]), name="sim_table3_policy", n_boot=200)
+    execute("ablation", d, trials_csv=str(src["trials"]), ablation_csv=str(src["ablation"]), n_boot=200)
+    return d, {k: pd.read_csv(v) for k, v in src.items()}
+
+def test_sim_rq1_from_results(sim):
+    d, src = sim
+    check_figure(d, "sim_rq1_diagnostics")
+    r = pd.read_csv(d / "sim_rq1_diagnostics.csv")
+    pd.testing.assert_frame_equal(r, src["rq1"])                      # the saved results, drawn as they are (no training)
+    assert not list(d.glob("rq1_diagnostics.*"))                        # the default outputs are not touched
+    tex = (d / "sim_rq1_diagnostics.tex").read_text()
+    assert r"\label{fig:sim_rq1_diagnostics}" in tex and "tasks: transfer, insertion" in tex and "ground truth" in tex and "40--50" in tex
+
+def test_sim_table2(sim):
+    d, src = sim
+    t = pd.read_csv(d / "sim_table2_eta2.csv", index_col="Calibration")
+    pub = pd.read_csv(paper_root() / "table2_eta2.csv", index_col="calibration")
+    assert list(t.index) == list(CALIBRATIONS) and list(t.columns) == [*SIM_TASKS, "Mean", "Paper"]
+    want = src["eta2"].pivot(index="calibration", columns="task", values="eta2").loc[list(CALIBRATIONS), list(SIM_TASKS)]
+    assert np.allclose(t[list(SIM_TASKS)].to_numpy(), want.to_numpy()) and np.allclose(t.Mean, want.mean(axis=1))
+    assert t.Paper.tolist() == pub.loc[list(CALIBRATIONS), "Mean"].tolist()
+    tex = (d / "sim_table2_eta2.tex").read_text()
+    assert r"\label{tab:sim_table2_eta2}" in tex and r"\textbf{Value} & \textbf{0.025} & \textbf{0.035} & \textbf{0.030} & \textbf{0.026} \\" in tex
+    assert (d / "table2_eta2.csv").exists() and not (d / "table2_eta2_pipeline.csv").exists()
+
+def test_sim_table3_progress_from_trials(sim):
+    d, src = sim
+    t = pd.read_csv(d / "sim_table3_policy.csv", index_col="Condition")
+    pub = pd.read_csv(paper_root() / "table3_policy.csv").set_index(["metric", "condition"])
+    assert list(t.index) == list(CONDITIONS)                            # the main four only, no ablation condition
+    tr = src["trials"].assign(progress=lambda x: x.completed / x.n_subtasks)
+    m = tr.groupby(["condition", "task"])[["progress", "success"]].mean()
+    for c in CONDITIONS:
+        for metric, g in (("progress", "Task progress"), ("success", "Task success")):
+            for task in SIM_TASKS:
+                assert t.loc[c, f"{g}/{task}"] == pytest.approx(m.loc[(c, task), metric], abs=1e-12)
+                assert t.loc[c, f"{g}/{task}/low"] - 1e-12 <= t.loc[c, f"{g}/{task}"] <= t.loc[c, f"{g}/{task}/high"] + 1e-12
+            assert t.loc[c, f"{g}/Mean"] == pytest.approx(m.loc[c, metric].mean(), abs=1e-12)
+            assert np.isfinite(t.loc[c, f"{g}/Mean/low"]) and t.loc[c, f"{g}/Paper"] == pub.loc[(metric, c), "Mean"]
+            assert np.isnan(t.loc[c, f"{g}/Paper/low"])
+        k = int(tr[(tr.condition == c) & (tr.task == "transfer")].success.sum())
+        assert (t.loc[c, "Task success/transfer/low"], t.loc[c, "Task success/transfer/high"]) == pytest.approx(wilson(k, 6))
+    tex = (d / "sim_table3_policy.tex").read_text()
+    assert r"\label{tab:sim_table3_policy}" in tex and r"\multicolumn{4}{c}{Task progress}" in tex and "6 trials per condition and task" in tex
+    assert not (d / "table3_policy.csv").exists()
+
+def test_sim_ablation(sim):
+    d, src = sim
+    check_figure(d, "ablation")
+    a = pd.read_csv(d / "ablation.csv")
+    assert list(a.task.unique()) == [*SIM_TASKS, "Mean"] and all(a[a.task == t].condition.tolist() == list(ABLATIONS) for t in (*SIM_TASKS, "Mean"))
+    tr = src["trials"].assign(progress=lambda x: x.completed / x.n_subtasks)
+    m = tr.groupby(["task", "condition"])[["progress", "success"]].mean()
+    got = a[a.task != "Mean"].set_index(["task", "condition"])
+    assert np.allclose(got[["progress", "success"]].to_numpy(), m.loc[got.index].to_numpy()) and (got.n == 6).all()
+    assert ((a.progress_low <= a.progress + 1e-12) & (a.progress <= a.progress_high + 1e-12) & (a.success_low <= a.success + 1e-12)).all()
+    diag = src["ablation"].set_index(["task", "condition"])
+    assert np.allclose(got[["R_int", "R_prog", "eta2"]].to_numpy(), diag.loc[got.index, ["R_int", "R_prog", "eta2"]].to_numpy())
+    mean = a[a.task == "Mean"].set_index("condition")
+    assert np.allclose(mean.loc[list(ABLATIONS), "R_prog"], diag.R_prog.groupby("condition").mean().loc[list(ABLATIONS)])
+    assert mean.kind.tolist() == ["construction"] * 3 + ["reference"] + ["calibration"] * 2
+    tex = (d / "ablation.tex").read_text()
+    assert r"\label{fig:ablation}" in tex and r"$1-\eta^2$" in tex and "higher is better" in tex
+
+def test_ablation_without_the_study(tmp_path):
+    out = execute("ablation", tmp_path, trials_csv=str(tmp_path / "none" / "trials.csv"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["_runs"]     # nothing written
+    assert "fig:ablation not rendered: missing" in out.read_text()
+
+def test_runner_plans_the_sim_renderings(tmp_path):
+    fake_sim(tmp_path)
+    run = lambda *a: subprocess.run([sys.executable, ".ci/figures.py", "--dry-run", "--sim-dir", str(tmp_path), *a], cwd=ROOT, capture_output=True, text=True, check=True)
+    out = run("-p", "n_boot", "500").stdout.splitlines()
+    assert len(out) == len(NOTEBOOKS) + 4 and all("'n_boot': 500" in l for l in out)
+    sim = {l.split()[0]: l for l in out if "_runs/sim_" in l}
+    assert sorted(sim) == sorted(f"nbs/figures/{n}.ipynb" for n in ("rq1_diagnostics", "table2_eta2", "table3_policy", "ablation"))
+    assert f"'results_csv': '{tmp_path / 'rq1.csv'}'" in sim["nbs/figures/rq1_diagnostics.ipynb"] and "'name': 'sim_rq1_diagnostics'" in sim["nbs/figures/rq1_diagnostics.ipynb"]
+    assert "'pipeline_name': 'sim_table2_eta2'" in sim["nbs/figures/table2_eta2.ipynb"] and "'name': 'sim_table3_policy'" in sim["nbs/figures/table3_policy.ipynb"]
+    (tmp_path / "eta2.csv").unlink()
+    r = run("--only", "table2_eta2", "table3_policy")
+    assert len(r.stdout.splitlines()) == 3 and "skipped, no" in r.stderr and "eta2.csv" in r.stderr
+    assert len(run("--no-sim").stdout.splitlines()) == len(NOTEBOOKS)
+    assert len(run("-p", "seed", "0", "1", "--only", "table3_policy").stdout.splitlines()) == 2   # a sweep: no sim renderings
 
 def test_runner_plans_a_sweep():
     out = subprocess.run([sys.executable, ".ci/figures.py", "--dry-run", "--only", "rq1_diagnostics", "-p", "n_boot", "2000", "-p", "seed", "0", "1", "2"],
