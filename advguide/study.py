@@ -127,26 +127,35 @@ def _camera(root) -> str:
     info = json.loads((Path(root) / "meta" / "info.json").read_text())
     return sorted(k for k, v in info["features"].items() if v["dtype"] in ("image", "video"))[0]
 
-# %% ../nbs/13_study.ipynb #28241203
+# %% ../nbs/13_study.ipynb #41175fc6
+def _check_roots(roots: list, table: pd.DataFrame):
+    "The datasets must be the table's, in its order, and its rows grouped by dataset."
+    have = table.attrs.get("roots")
+    if have is not None and [str(Path(r).resolve()) for r in have] != [str(Path(r).resolve()) for r in roots]:
+        raise ValueError(f"roots {list(map(str, roots))} are not the chunk table's datasets {list(map(str, have))} (same order)")
+    if not (np.diff(table.dataset.to_numpy()) >= 0).all(): raise ValueError("chunk table rows must be grouped by dataset")
+
+# %% ../nbs/13_study.ipynb #5e635502
 def chunk_obs(roots: list, table: pd.DataFrame, encoder) -> ChunkFeatures:
     "ChunkFeatures of a multi-dataset chunk table, with state = joint positions + end-effector poses."
+    _check_roots(roots, table)
     parts = []
     for d, root in enumerate(roots):
         sub = table[table.dataset == d]
         f = chunk_features(root, sub, encoder)
         ee = frame_vectors(root, ["observation.ee_pose"])["observation.ee_pose"][sub["index"].to_numpy()]
         parts.append(ChunkFeatures(f.images, np.concatenate([f.state, ee], 1).astype(np.float32), f.actions, f.mask, f.cameras))
-    if not (np.diff(table.dataset.to_numpy()) >= 0).all(): raise ValueError("chunk table rows must be grouped by dataset")
     cat = lambda k: np.concatenate([getattr(p, k) for p in parts])
     return ChunkFeatures(cat("images"), cat("state"), cat("actions"), cat("mask"), parts[0].cameras)
 
-# %% ../nbs/13_study.ipynb #3d80c42f
+# %% ../nbs/13_study.ipynb #de4ce807
 def frame_samples(roots: list, table: pd.DataFrame, encoder, horizon: int = 50,
                   stride: int | None = None,  # a sample every `stride` frames (with the image held then); None: the rendered frames
                   ) -> tuple[ActorData, np.ndarray]:
     "Actor samples at frames of the datasets (observation, the next `horizon` actions), and the chunk-table row of each."
+    _check_roots(roots, table)
     key = {(d, e, t): r for r, (d, e, t) in enumerate(zip(table.dataset, table.src_episode, table.t))}
-    chunk = int(table.n_frames.max())
+    chunk = int(table.attrs.get("chunk_len", table.n_frames.max()))
     obs, act, mask, human, src, rows = [], [], [], [], [], []
     for d, root in enumerate(roots):
         fr = read_frames(root, ["episode_index", "frame_index", "index", "rendered", "intervention", "source"])
@@ -210,12 +219,14 @@ def construct(outs: dict, table: pd.DataFrame, cfg: StudyConfig) -> pd.DataFrame
                            nstep_td(table.reward, table.done, o.v, o.v_target, table.episode, n=cfg.n, gamma=cfg.gamma))
     return pd.DataFrame(adv)
 
-# %% ../nbs/13_study.ipynb #8f9d5f46
+# %% ../nbs/13_study.ipynb #5cfd0f5d
 def gt_labels(table: pd.DataFrame) -> np.ndarray:
     "+1 advancing, −1 stalled, 0 unlabelled, per chunk row (from the per-chunk `completed` ground truth)."
     comp, ep = table.completed.to_numpy().astype(float), table.episode.to_numpy()
+    last = np.r_[ep[1:] != ep[:-1], True]
+    comp = comp + (last & table.success.to_numpy())                                  # the final completion ends the episode unrecorded
     prev = np.where(np.r_[True, ep[1:] != ep[:-1]], 0, np.r_[0, comp[:-1]])       # completed when the chunk starts
-    g = table.groupby("episode", sort=False).completed
+    g = pd.Series(comp).groupby(ep, sort=False)
     nxt1, nxt2 = g.shift(-1).to_numpy(float), g.shift(-2).to_numpy(float)         # NaN past the episode's end
     lab = np.zeros(len(table), np.int8)
     lab[(comp > prev) | (nxt1 > comp)] = 1
@@ -325,13 +336,15 @@ def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, ad
         paths[cond] = cached(work / "actors" / f"{slug}.pt", make, log)
     return paths
 
-# %% ../nbs/13_study.ipynb #3b8bca77
+# %% ../nbs/13_study.ipynb #af5ba55e
 def _trial_block(args) -> pd.DataFrame:
     "Trials of one actor on a block of seeds (a worker process)."
     task, cond, path, block, cfg = args
-    torch.set_num_threads(1)
-    pol = ActorPolicy(load_actor(Path(path)), BlobEncoder(cfg["pixels"]))
-    return sim.run_trials(pol, task, block, condition=cond, conditions=STUDY_CONDITIONS, image_every=cfg["image_every"], execute=cfg["execute"])
+    threads = torch.get_num_threads(); torch.set_num_threads(1)
+    try:
+        pol = ActorPolicy(load_actor(Path(path)), BlobEncoder(cfg["pixels"]))
+        return sim.run_trials(pol, task, block, condition=cond, conditions=STUDY_CONDITIONS, image_every=cfg["image_every"], execute=cfg["execute"])
+    finally: torch.set_num_threads(threads)                                          # in-process runs keep their threads
 
 def stage_trials(task: str, cfg: StudyConfig, work: Path, actors: dict, log=print) -> pd.DataFrame:
     "Paired trials of every condition on `task` (cached per condition)."
@@ -392,7 +405,7 @@ def run_study(cfg: StudyConfig | None = None,  # settings
     with atomic_path(out / "config.json") as tmp: tmp.write_text(json.dumps(asdict(cfg), indent=1))
     return res
 
-# %% ../nbs/13_study.ipynb #ac5739ac
+# %% ../nbs/13_study.ipynb #099a524e
 def findings(res: dict) -> pd.DataFrame:
     "The paper's findings, each with the simulation's numbers and whether it holds there."
     from advguide.trials import load_trials, alignment
@@ -413,6 +426,8 @@ def findings(res: dict) -> pd.DataFrame:
     abl = trials[trials.condition.isin(ab.condition.unique())]
     for d, kinds in (("R_int", ("construction", "reference")), ("R_prog", ("construction", "reference")), ("eta2", ("calibration", "reference"))):
         cells = ab[ab.kind.isin(kinds)]
-        a = alignment(cells[["condition", "task", d]], abl[abl.condition.isin(cells.condition)], d, "progress", n_boot=500, seed=0)
-        rows.append(dict(finding=f"ablations: {d} aligned with progress (Kendall τ > 0)", simulation=f"τ = {a.tau:.2f}", holds=bool(a.tau > 0)))
+        name = f"ablations: {d} aligned with progress (Kendall τ > 0)"
+        try: a = alignment(cells[["condition", "task", d]], abl[abl.condition.isin(cells.condition)], d, "progress", n_boot=500, seed=0)
+        except ValueError as e: rows.append(dict(finding=name, simulation=f"undefined: {e}", holds=False)); continue   # e.g. constant
+        rows.append(dict(finding=name, simulation=f"τ = {a.tau:.2f} [{a.ci.low:.2f}, {a.ci.high:.2f}]", holds=bool(a.tau > 0)))
     return pd.DataFrame(rows)

@@ -79,6 +79,10 @@ DIST = textwrap.dedent('''
     json.dump({"loss": h.loss.tolist(), "ess": h.ess.tolist(), "params": [p.detach().flatten().tolist() for p in actor.net.parameters()]}, open(out, "w"))
 ''')
 
+def _free_port() -> int:
+    import socket
+    with socket.socket() as s: s.bind(("127.0.0.1", 0)); return s.getsockname()[1]
+
 @pytest.mark.parametrize("cond", ["filter", "weight"])
 def test_two_processes_match_one(tmp_path, cond):
     script = tmp_path / "run.py"; script.write_text(DIST)
@@ -86,7 +90,7 @@ def test_two_processes_match_one(tmp_path, cond):
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
     r = subprocess.run([sys.executable, str(script), cond, str(one)], capture_output=True, text=True, env=env, cwd=REPO, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
-    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", "29533", str(script), cond, str(two)],
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(_free_port()), str(script), cond, str(two)],
                        capture_output=True, text=True, env=env, cwd=REPO, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     a, b = json.loads(one.read_text()), json.loads(two.read_text())
