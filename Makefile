@@ -41,7 +41,8 @@ bench: $(STAMP)
 figures: $(STAMP)
 	$(VENV)/bin/python .ci/figures.py
 
-## the simulated study from nothing (data, critics, calibration, actors, trials): writes data/sim/, resumable
+## the simulated study from nothing (data, critics, calibration, actors, trials, its figures): writes data/sim/ and figures/sim_*, resumable
 .PHONY: study
 study: $(STAMP)
 	MUJOCO_GL=egl $(VENV)/bin/papermill nbs/study/sim_study.ipynb data/sim/sim_study.ipynb --cwd . -p out_dir data/sim -p work_dir data/sim/_work
+	$(VENV)/bin/python .ci/figures.py --sim-only

@@ -4,6 +4,7 @@
     python .ci/figures.py --only rq1_diagnostics -p n_boot 2000 -p seed 0 1 2   # a sweep: one run per seed
     python .ci/figures.py --dry-run ...                    # print the runs, execute nothing
     python .ci/figures.py --no-sim                         # the default runs only, not the simulated study's renderings
+    python .ci/figures.py --sim-only                       # only the simulated study's renderings (make study ends with this)
 
 Executed copies go to figures/_runs/ (git-ignored). A parameter given several values is swept (the product over all
 swept parameters): each run of a sweep writes to its own folder figures/_runs/<notebook>/<swept name>-<value>_.../ (outputs
@@ -100,6 +101,7 @@ def main(argv=None):
     ap.add_argument("--kernel", default="python3", help="Jupyter kernel (default python3, the venv's)")
     ap.add_argument("--dry-run", action="store_true", help="print the runs and exit")
     ap.add_argument("--no-sim", action="store_true", help="skip the simulated study's renderings (figures/sim_*)")
+    ap.add_argument("--sim-only", action="store_true", help="only the simulated study's renderings (figures/sim_*, figures/ablation.*)")
     ap.add_argument("--sim-dir", type=Path, default=SIM_DIR, help="the simulated study's outputs (default data/sim)")
     a = ap.parse_args(argv)
     grid = []
@@ -108,7 +110,10 @@ def main(argv=None):
         grid.append((p[0], [value(v) for v in p[1:]]))
     if len({k for k, _ in grid}) < len(grid): ap.error("a parameter is given twice; list all its values after one -p")
     nbs = notebooks(a.only)
+    if a.no_sim and a.sim_only: ap.error("--no-sim and --sim-only exclude each other")
     runs = plan(nbs, grid, a.runs_dir.resolve())
+    if a.sim_only:                                  # the ablation notebook's default run is itself a sim rendering (it reads data/sim)
+        runs = [r for r in runs if r[0].stem == "ablation" and a.sim_dir.resolve() == SIM_DIR.resolve()]
     if not a.no_sim:
         sim, notes = sim_plan(nbs, grid, a.runs_dir.resolve(), a.sim_dir)
         runs += sim

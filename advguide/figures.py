@@ -21,14 +21,15 @@ __all__ = ['CALIBRATIONS', 'CRITICS', 'ADVANTAGES', 'CONFIGS', 'DIAGNOSTICS', 'D
            'with_column', 'reported_ranges', 'plot_rq1', 'strip', 'sample_strips', 'ablation_diagnostics',
            'plot_ablation', 'figures_root']
 
-# %% ../nbs/11_figures.ipynb #b8d55875
+# %% ../nbs/11_figures.ipynb #28a8beca
 CALIBRATIONS = ("Raw", "Global", "Temporal", "Value")  # Table II rows: the calibration rules in the paper's order
 CRITICS = ("IQL", "SARSA", "ALOE", "MC")  # the critics of Stage I, in the paper's order
 ADVANTAGES = ("Q-V", "n-step TD")  # the advantage constructions
 CONFIGS = (("IQL", "Q-V"), ("IQL", "n-step TD"), ("SARSA", "Q-V"), ("SARSA", "n-step TD"),
            ("ALOE", "Q-V"), ("ALOE", "n-step TD"), ("MC", "n-step TD"))  # the seven (critic, advantage) configurations of fig:rq1_diagnostics
 DIAGNOSTICS = ("R_int", "R_prog")  # the diagnostics figure's rows
-DIAGNOSTIC_LABELS = {"R_int": r"$R_{\mathrm{int}}$", "R_prog": r"$R_{\mathrm{prog}}$", "GT": "ground-truth AUC"}  # x labels of the rows (GT: a simulator's ground truth)
+DIAGNOSTIC_LABELS = {"R_int": r"$R_{\mathrm{int}}$", "R_prog": r"$R_{\mathrm{prog}}$", "R_prog (VLM)": r"$R_{\mathrm{prog}}$, VLM segments",
+                     "GT": "ground-truth AUC"}  # x labels of the rows (GT: a simulator's ground truth)
 RED, GREEN = (255, 51, 51), (102, 255, 102)  # the paper's colours of the worse / better example of a pair (RGB)
 MARKERS = {"Q-V": "s", "n-step TD": "o"}  # marker per advantage construction in the diagnostics figure
 

@@ -197,11 +197,17 @@ def _step(self, action):
     return self.observe(), float(self.stage), self.stage == self.n_subtasks, self.t >= self.max_steps, {"stage": self.stage}
 AlohaEE.limit, AlohaEE.step = _limit, _step
 
-# %% ../nbs/12_sim.ipynb #2a4e07a3
+# %% ../nbs/12_sim.ipynb #c46a0e45
 def _render_cameras(self, cameras=None, image_size=None) -> dict:
     "Images (h, w, 3 uint8) of `cameras` (default the env's), rendered now at `image_size` (default the env's)."
+    from dm_control.mujoco import Camera
     h, w = image_size or self.image_size
-    return {c: self.physics.render(h, w, camera_id=c) for c in (cameras or self.cameras)}
+    cams = self.__dict__.setdefault("_cams", {})                                     # one scene per camera and size, reused
+    def cam(c):
+        key = (id(self.physics), c, h, w)
+        if key not in cams: cams[key] = Camera(self.physics, h, w, camera_id=c)
+        return cams[key]
+    return {c: cam(c).render() for c in (cameras or self.cameras)}
 AlohaEE.render_cameras = _render_cameras
 
 # %% ../nbs/12_sim.ipynb #5b7f8533

@@ -142,6 +142,15 @@ def test_sim_rq1_from_results(sim):
     tex = (d / "sim_rq1_diagnostics.tex").read_text()
     assert r"\label{fig:sim_rq1_diagnostics}" in tex and "tasks: transfer, insertion" in tex and "ground truth" in tex and "40--50" in tex
 
+def test_sim_rq1_with_vlm_segments(tmp_path):
+    rq1 = pd.read_csv(fake_sim(tmp_path / "data")["rq1"])
+    vlm = rq1[rq1.diagnostic == "R_prog"].assign(diagnostic="R_prog (VLM)")
+    vlm.loc[vlm.index[0], ["value", "low", "high", "ci"]] = [np.nan, np.nan, np.nan, "undefined: r_prog: no stalled segment to compare"]
+    pd.concat([rq1, vlm]).to_csv(tmp_path / "rq1_vlm.csv", index=False)
+    execute("rq1_diagnostics", tmp_path, results_csv=str(tmp_path / "rq1_vlm.csv"), name="sim_rq1_vlm")
+    assert (tmp_path / "sim_rq1_vlm.png").is_file() and "VLM segments" in (tmp_path / "sim_rq1_vlm.tex").read_text()
+    assert (pd.read_csv(tmp_path / "sim_rq1_vlm.csv").diagnostic == "R_prog (VLM)").sum() == len(vlm)
+
 def test_sim_table2(sim):
     d, src = sim
     t = pd.read_csv(d / "sim_table2_eta2.csv", index_col="Calibration")
@@ -211,6 +220,8 @@ def test_runner_plans_the_sim_renderings(tmp_path):
     r = run("--only", "table2_eta2", "table3_policy")
     assert len(r.stdout.splitlines()) == 3 and "skipped, no" in r.stderr and "eta2.csv" in r.stderr
     assert len(run("--no-sim").stdout.splitlines()) == len(NOTEBOOKS)
+    only = run("--sim-only").stdout.splitlines()                                       # make study's last step
+    assert len(only) == 3 and all("_runs/sim_" in l for l in only)                    # eta2.csv is gone: no sim table II
     assert len(run("-p", "seed", "0", "1", "--only", "table3_policy").stdout.splitlines()) == 2   # a sweep: no sim renderings
 
 def test_runner_plans_a_sweep():

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 pytest.importorskip("gym_aloha")
-from advguide.study import run_study, tiny_study, study_key, findings, STUDY_CONDITIONS, MAIN, ABLATIONS
+from advguide.study import run_study, tiny_study, stage_path, findings, STUDY_CONDITIONS, MAIN, ABLATIONS, VLM_COLUMNS
 from advguide.figures import CONFIGS
 from advguide.trials import load_trials
 
@@ -20,6 +20,10 @@ def test_outputs_are_well_formed(study):
     rq1 = pd.read_csv(d / "out" / "rq1.csv")
     assert set(map(tuple, rq1[["critic", "advantage"]].drop_duplicates().to_numpy())) == set(CONFIGS)
     assert set(rq1.diagnostic) == {"R_int", "R_prog", "GT"} and rq1.value.between(0, 1).all()
+    assert pd.read_csv(d / "out" / "vlm.csv").columns.tolist() == VLM_COLUMNS and pd.read_csv(d / "out" / "vlm.csv").empty  # VLM off
+    tm = pd.read_csv(d / "out" / "timings.csv")
+    assert set(tm.stage) == {"data", "critics", "diagnostics", "actors", "trials", "wall"} and (tm.run_s > 0).all()
+    assert (tm.made_s[tm.stage != "wall"] > 0).all()
     ok = rq1.low.notna()
     assert (rq1.low[ok] <= rq1.value[ok] + 1e-12).all() and (rq1.value[ok] <= rq1.high[ok] + 1e-12).all()
     eta = pd.read_csv(d / "out" / "eta2.csv")
@@ -36,8 +40,7 @@ def test_outputs_are_well_formed(study):
 
 def test_resume_after_a_crash_in_stage_three(study):
     d, res, _ = study
-    work = d / "work" / study_key(tiny_study())
-    (work / "transfer" / "trials" / "filter.csv").unlink()                            # as if Stage III had crashed
+    (stage_path(d / "work" / "transfer", tiny_study(), "trials") / "filter.csv").unlink()   # as if Stage III had crashed
     logs = []
     again = run_study(tiny_study(), d / "out", d / "work", log=logs.append)
     made = [m for m in logs if m.strip().startswith("made")]
@@ -53,3 +56,72 @@ def test_findings_follow_the_numbers(study):
     m = load_trials(res["trials"], conditions=STUDY_CONDITIONS).groupby("condition").progress.mean()
     order = m.reindex(["Weight", "Filter", "DAgger", "SFT Init"]).to_numpy()
     assert f.holds[f.finding.str.endswith("mean progress")].item() == bool((np.diff(order) < 0).all())
+
+def test_changed_setting_redoes_only_downstream_stages(study):
+    d, res, _ = study
+    logs = []
+    again = run_study(tiny_study(n_trials=3), d / "out3", d / "work", log=logs.append)
+    made = [m for m in logs if m.strip().startswith("made")]
+    assert len(made) == len(STUDY_CONDITIONS) and all("/trials-" in m for m in made), made   # data, critics, actors reused
+    assert again["trials"].groupby("condition").size().eq(3).all()
+    pd.testing.assert_frame_equal(again["rq1"], res["rq1"])
+
+def test_tasks_run_in_parallel_processes(study):
+    d, res, _ = study
+    logs = []
+    both = run_study(tiny_study(tasks=("transfer", "insertion"), workers=2), d / "out2", d / "work", log=logs.append)
+    assert {"[transfer] trials", "[insertion] trials"} <= set(logs)                 # log lines come back from the workers
+    assert set(both["trials"].task) == {"transfer", "insertion"} and set(both["rq1"].task) == {"transfer", "insertion"}
+    assert not [m for m in logs if m.strip().startswith("made") and "/transfer/" in m]  # the cached task is reused
+    tm = both["timings"]
+    assert set(tm.task) == {"transfer", "insertion", "all"}
+    with pytest.raises(ValueError, match="unknown task"): run_study(tiny_study(tasks=("transfer", "folding"), workers=2), d / "x", d / "work")
+
+class FakeVLM:
+    "An OpenAI-compatible endpoint on loopback that splits each episode evenly into the task's sub-tasks."
+    def __init__(self):
+        import threading, re
+        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+        srv, self.requests = self, []
+        class H(BaseHTTPRequestHandler):
+            def log_message(self, *a): pass
+            def do_POST(self):
+                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+                srv.requests.append({"auth": self.headers.get("Authorization"), "body": body})
+                text = body["messages"][0]["content"][0]["text"]
+                n, k = int(re.search(r"lasts (\d+) seconds", text).group(1)), len(re.findall(r"^\d+: ", text, re.M))
+                k = min(n, k); cuts = np.linspace(0, n, k + 1).round().astype(int)
+                segs = [{"subtask": i, "start": int(cuts[i]), "end": int(cuts[i + 1] - 1), "completed": i < k - 1} for i in range(k)]
+                out = json.dumps({"id": "c", "object": "chat.completion", "created": 0, "model": body["model"], "choices": [
+                    {"index": 0, "message": {"role": "assistant", "content": json.dumps({"segments": segs})}, "finish_reason": "stop"}]}).encode()
+                self.send_response(200); self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(out))); self.end_headers(); self.wfile.write(out)
+        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), H)
+        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
+        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+
+def test_vlm_segments_give_a_second_r_prog_where_an_endpoint_is_configured(study, monkeypatch):
+    pytest.importorskip("openai")
+    d, res, _ = study
+    key, vlm = "sk-study-SECRET-0987654321", FakeVLM()
+    try:
+        monkeypatch.setenv("ADVGUIDE_VLM_MODEL", "fake-vlm"); monkeypatch.setenv("ADVGUIDE_VLM_BASE_URL", vlm.url)
+        monkeypatch.setenv("OPENAI_API_KEY", key)
+        out = run_study(tiny_study(vlm="auto"), d / "outv", d / "work", log=lambda m: None)
+        n_eps = res["advantages"].episode.nunique()
+        assert len(vlm.requests) == n_eps and vlm.requests[0]["auth"] == f"Bearer {key}"
+        rows = out["rq1"][out["rq1"].diagnostic == "R_prog (VLM)"]
+        assert len(rows) == len(CONFIGS)
+        assert (rows.value.between(0, 1) | (rows.value.isna() & rows.ci.str.startswith("undefined"))).all()
+        s = pd.read_csv(d / "outv" / "vlm.csv")
+        assert s.columns.tolist() == VLM_COLUMNS and s.segmented.item() == n_eps and s.failures.item() == 0
+        assert 0 <= s.chunk_accuracy.item() <= 1 and s.model.item() == "fake-vlm"
+        texts = [p.read_text() for p in (d / "work" / "transfer" / "vlm").glob("*.json")] + [p.read_text(errors="ignore") for p in (d / "outv").iterdir()]
+        assert len(texts) > n_eps and not any(key in t for t in texts)                 # the key is in no cache or output
+        again = run_study(tiny_study(vlm="on"), d / "outv", d / "work", log=lambda m: None)
+        assert len(vlm.requests) == n_eps                                                # replies cached: no new call
+        pd.testing.assert_frame_equal(again["rq1"], out["rq1"])
+        monkeypatch.delenv("ADVGUIDE_VLM_MODEL")
+        with pytest.raises(ValueError, match="ADVGUIDE_VLM_MODEL"): run_study(tiny_study(vlm="on"), d / "outx", d / "work", log=lambda m: None)
+        with pytest.raises(ValueError, match="vlm: expected"): run_study(tiny_study(vlm="yes"), d / "outx", d / "work", log=lambda m: None)
+    finally: vlm.httpd.shutdown()
