@@ -17,9 +17,10 @@ from .data import atomic_path
 from .embed import ChunkFeatures
 
 # %% auto #0
-__all__ = ['METHODS', 'CriticConfig', 'paper_config', 'Standardize', 'ValueNet', 'expectile_loss', 'td_loss', 'mc_loss',
-           'CriticData', 'LinearGaussianSampler', 'Critic', 'update', 'save_checkpoint', 'load_checkpoint',
-           'train_critic', 'critic_outputs', 'save_outputs', 'load_outputs', 'chain_dataset', 'chain_values']
+__all__ = ['METHODS', 'MPI_ENV', 'CriticConfig', 'paper_config', 'Standardize', 'ValueNet', 'expectile_loss', 'td_loss',
+           'mc_loss', 'CriticData', 'LinearGaussianSampler', 'Critic', 'update', 'save_checkpoint', 'load_checkpoint',
+           'launcher_env', 'train_critic', 'critic_outputs', 'save_outputs', 'load_outputs', 'chain_dataset',
+           'chain_values']
 
 # %% ../nbs/03_critic.ipynb #f6f06d4c
 METHODS = ("iql", "sarsa", "aloe", "mc")
@@ -247,18 +248,33 @@ def load_checkpoint(critic: Critic, path: Path, gen: torch.Generator):
     gen.set_state(state["gens"][rank]); critic.gen.set_state(state["aloe_gen"])
     return state["step"], state["history"]
 
-# %% ../nbs/03_critic.ipynb #1e4ccaca
+# %% ../nbs/03_critic.ipynb #9cb806ce
 class _DDP(nn.parallel.DistributedDataParallel):
     "DDP whose state_dict has the wrapped module's keys, so checkpoints are the same with or without distribution."
     def state_dict(self, *a, **k): return self.module.state_dict(*a, **k)
 
+MPI_ENV = {"RANK": ("OMPI_COMM_WORLD_RANK", "PMI_RANK", "MV2_COMM_WORLD_RANK"),  # torch.distributed's variables from MPI's
+           "WORLD_SIZE": ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "MV2_COMM_WORLD_SIZE"),
+           "LOCAL_RANK": ("OMPI_COMM_WORLD_LOCAL_RANK", "MPI_LOCALRANKID", "MV2_COMM_WORLD_LOCAL_RANK")}
+
+def launcher_env(env=os.environ) -> dict:
+    "Set RANK / WORLD_SIZE / LOCAL_RANK (and a local MASTER_ADDR / MASTER_PORT) in `env` from an MPI launcher's variables."
+    if "WORLD_SIZE" in env: return env                                             # torchrun, accelerate's GPU launchers
+    got = {k: next((env[n] for n in names if n in env), None) for k, names in MPI_ENV.items()}
+    if got["RANK"] is None or got["WORLD_SIZE"] is None: return env                 # not launched by MPI: one process
+    env.update(RANK=got["RANK"], WORLD_SIZE=got["WORLD_SIZE"], LOCAL_RANK=got["LOCAL_RANK"] or got["RANK"])
+    env.setdefault("MASTER_ADDR", "127.0.0.1"); env.setdefault("MASTER_PORT", "29500")   # accelerate's defaults
+    return env
+
 def _rank_world() -> tuple[int, int]:
-    "(rank, world size); joins the process group that a launcher (torchrun, accelerate launch) set up in the environment."
+    "(rank, world size); joins the process group that a launcher (torchrun, accelerate launch, mpirun) set up in the environment."
     import torch.distributed as dist
     if not dist.is_available(): return 0, 1
+    launcher_env()
     if not dist.is_initialized() and int(os.environ.get("WORLD_SIZE", "1")) > 1:
-        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
-        if torch.cuda.is_available(): torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
+        cpu = os.environ.get("ACCELERATE_USE_CPU", "").lower() in ("1", "true") or not torch.cuda.is_available()
+        dist.init_process_group("gloo" if cpu else "nccl")
+        if not cpu: torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
     return (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
 
 def _wrap_ddp(critic: Critic, device):

@@ -197,7 +197,7 @@ def _step(self, action):
     return self.observe(), float(self.stage), self.stage == self.n_subtasks, self.t >= self.max_steps, {"stage": self.stage}
 AlohaEE.limit, AlohaEE.step = _limit, _step
 
-# %% ../nbs/12_sim.ipynb #c46a0e45
+# %% ../nbs/12_sim.ipynb #ee8eedf5
 def _render_cameras(self, cameras=None, image_size=None) -> dict:
     "Images (h, w, 3 uint8) of `cameras` (default the env's), rendered now at `image_size` (default the env's)."
     from dm_control.mujoco import Camera
@@ -207,7 +207,7 @@ def _render_cameras(self, cameras=None, image_size=None) -> dict:
         key = (id(self.physics), c, h, w)
         if key not in cams: cams[key] = Camera(self.physics, h, w, camera_id=c)
         return cams[key]
-    return {c: cam(c).render() for c in (cameras or self.cameras)}
+    return {c: cam(c).render().copy() for c in (cameras or self.cameras)}                 # render() reuses its buffer
 AlohaEE.render_cameras = _render_cameras
 
 # %% ../nbs/12_sim.ipynb #5b7f8533

@@ -71,6 +71,12 @@ def test_dataset_round_trip(tmp_path):
     np.testing.assert_allclose(tk.human_frac.to_numpy(), [iv[i:i + FPS].mean() for i in range(0, len(iv), FPS)])
     assert not tk.human.iloc[0] and tk.human.iloc[1]                   # policy first, operator from 1 s on
     assert (ct.subtask >= 0).all() and (ct.subtask <= 3).all()
+    from advguide.data import read_frames
+    from advguide.embed import chunk_frames
+    fr = read_frames(tmp_path / "ds", ["episode_index", "index", "rendered"])
+    shown = fr["index"][(fr["episode_index"] == 0) & fr["rendered"].astype(bool)]
+    ims = chunk_frames(tmp_path / "ds", shown, "observation.images.top").astype(int)
+    assert len(ims) > 5 and np.abs(ims[-1] - ims[0]).mean() > 1                    # the stored frames show the motion
 
 
 def test_run_trials_passes_load_trials():
