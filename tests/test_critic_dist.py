@@ -21,7 +21,7 @@ def worker(rank, world, port, ckpt, out, style="torchrun"):
     gathered = [torch.zeros_like(flat) for _ in range(world)]; dist.all_gather(gathered, flat)
     losses = [None] * world; dist.all_gather_object(losses, hist[0])
     if rank == 0: torch.save({"params": gathered, "losses": losses}, out)
-    dist.destroy_process_group()
+    dist.barrier(); dist.destroy_process_group()                # tear down together (a peer leaving early can abort gloo)
 
 def free_port():
     with socket.socket() as s: s.bind(("127.0.0.1", 0)); return s.getsockname()[1]
@@ -53,7 +53,7 @@ critic, hist = train_critic(tab, feats, CriticConfig(method="iql", arch="mlp", a
 flat = torch.cat([p.detach().flatten() for p in critic.q.parameters()])
 got = [torch.zeros_like(flat) for _ in range(dist.get_world_size())]; dist.all_gather(got, flat)
 if dist.get_rank() == 0: torch.save({"world": dist.get_world_size(), "params": got}, sys.argv[1])
-dist.destroy_process_group()
+dist.barrier(); dist.destroy_process_group()
 '''
 
 def test_accelerate_launch_runs_the_unchanged_script(tmp_path):
