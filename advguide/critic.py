@@ -248,7 +248,7 @@ def load_checkpoint(critic: Critic, path: Path, gen: torch.Generator):
     gen.set_state(state["gens"][rank]); critic.gen.set_state(state["aloe_gen"])
     return state["step"], state["history"]
 
-# %% ../nbs/03_critic.ipynb #9cb806ce
+# %% ../nbs/03_critic.ipynb #0b448cce
 class _DDP(nn.parallel.DistributedDataParallel):
     "DDP whose state_dict has the wrapped module's keys, so checkpoints are the same with or without distribution."
     def state_dict(self, *a, **k): return self.module.state_dict(*a, **k)
@@ -270,8 +270,7 @@ def _rank_world() -> tuple[int, int]:
     "(rank, world size); joins the process group that a launcher (torchrun, accelerate launch, mpirun) set up in the environment."
     import torch.distributed as dist
     if not dist.is_available(): return 0, 1
-    launcher_env()
-    if not dist.is_initialized() and int(os.environ.get("WORLD_SIZE", "1")) > 1:
+    if not dist.is_initialized() and int(launcher_env().get("WORLD_SIZE", "1")) > 1:
         cpu = os.environ.get("ACCELERATE_USE_CPU", "").lower() in ("1", "true") or not torch.cuda.is_available()
         dist.init_process_group("gloo" if cpu else "nccl")
         if not cpu: torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
