@@ -3,6 +3,10 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 MPLBACKEND=Agg PATH="$PWD/.venv/bin:$PATH"
+# Two test workers on two cores: one BLAS/OpenMP thread each. Unset, every worker (and every rank a distributed test
+# spawns) starts one thread per core and they spin against each other: nbdev_test took 4 min 8 s, and 1 min 2 s with it.
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}" MKL_NUM_THREADS="${MKL_NUM_THREADS:-1}"
+workers="${ADVGUIDE_TEST_WORKERS:-2}"
 snap() { find "$@" -type f \( -name '*.py' -o -name '*.ipynb' \) -not -path '*/.ipynb_checkpoints/*' | sort | xargs md5sum; }
 echo "== nbdev_export leaves advguide/ unchanged"
 before=$(snap advguide); nbdev_export; after=$(snap advguide)
@@ -13,6 +17,6 @@ before=$(snap nbs); nbdev_clean; after=$(snap nbs)
 if [ "$before" != "$after" ]; then diff <(echo "$before") <(echo "$after") || true
   echo "FAIL: notebooks were not clean (run nbdev_clean and commit)"; exit 1; fi
 echo "== nbdev_test (slow cells skipped)"
-nbdev_test --n_workers 2 --timing
+nbdev_test --n_workers "$workers" --timing
 echo "== pytest tests/"
-python -m pytest tests -q -p no:cacheprovider
+python -m pytest tests -q -p no:cacheprovider -n "$workers" --dist loadscope --durations=10

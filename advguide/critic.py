@@ -233,15 +233,17 @@ def save_checkpoint(critic: Critic, path: Path, step: int, gen: torch.Generator,
     if rank: return
     state = {"step": step, "cfg_key": _cfg_key(critic.cfg), "cfg": asdict(critic.cfg), "model": critic.state_dict(),
              "opt_q": critic.opt_q.state_dict() if critic.opt_q else None, "opt_v": critic.opt_v.state_dict() if critic.opt_v else None,
-             "gens": gens, "aloe_gen": critic.gen.get_state(), "history": history}
+             "gens": gens, "aloe_gen": critic.gen.get_state(), "history": history, "device": gen.device.type}
     with atomic_path(path) as tmp: torch.save(state, tmp)
 
 def load_checkpoint(critic: Critic, path: Path, gen: torch.Generator):
     "Restore a checkpoint into `critic` and this rank's `gen`; returns (step, history)."
     rank, world = _rank_world()
-    state = torch.load(path, map_location=next(critic.parameters()).device, weights_only=False)
+    state = torch.load(path, map_location="cpu", weights_only=False)   # generator states must stay CPU tensors; weights are copied over
     if state["cfg_key"] != _cfg_key(critic.cfg): raise ValueError(f"{path}: checkpoint was written with another configuration ({state['cfg']})")
     if len(state["gens"]) != world: raise ValueError(f"{path}: checkpoint was written by {len(state['gens'])} processes, this run has {world}")
+    if state.get("device", "cpu") != gen.device.type:
+        raise ValueError(f"{path}: checkpoint was written on {state.get('device', 'cpu')}, this run is on {gen.device.type}: its batch order cannot resume exactly")
     critic.load_state_dict(state["model"])
     if critic.opt_q: critic.opt_q.load_state_dict(state["opt_q"])
     if critic.opt_v: critic.opt_v.load_state_dict(state["opt_v"])
@@ -272,8 +274,8 @@ def _rank_world() -> tuple[int, int]:
     if not dist.is_available(): return 0, 1
     if not dist.is_initialized() and int(launcher_env().get("WORLD_SIZE", "1")) > 1:
         cpu = os.environ.get("ACCELERATE_USE_CPU", "").lower() in ("1", "true") or not torch.cuda.is_available()
+        if not cpu: torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))   # before NCCL starts, so it binds this GPU
         dist.init_process_group("gloo" if cpu else "nccl")
-        if not cpu: torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))
     return (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
 
 def _wrap_ddp(critic: Critic, device):

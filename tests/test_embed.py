@@ -1,6 +1,7 @@
 """Encoders behind one interface, including the SmolVLM vision tower on a tiny random checkpoint (no hub)."""
 import numpy as np
 import pytest
+import torch
 from advguide.embed import SmolVLMEncoder, PixelEncoder, chunk_features
 from advguide.tiny import make_tiny_smolvlm
 
@@ -13,6 +14,11 @@ def test_smolvlm_encoder_on_tiny_checkpoint(tmp_path):
     assert f.shape == (4, enc.dim) and np.isfinite(f).all()
     np.testing.assert_allclose(f[0], f[3], atol=1e-5)            # deterministic, batch-independent
     assert np.abs(f[0] - f[1]).max() > 1e-4                       # different images, different embeddings
+    half = SmolVLMEncoder(str(path), device="cpu", batch_size=2, dtype=torch.float16)   # the GPU's precision, on the CPU
+    assert half.model.dtype == torch.float16
+    fh = half.encode(imgs)
+    assert fh.dtype == np.float32 and np.isfinite(fh).all() and np.abs(fh - f[:3]).max() > 0
+    np.testing.assert_allclose(fh, f[:3], atol=0.05 * np.abs(f).max())
 
 def test_chunk_features_rejects_nan_embeddings(tmp_path):
     from advguide.data import example_root
