@@ -1,11 +1,14 @@
 """Each critic's n-step TD advantages rank advancing chunks above stalled ones better than chance, on a synthetic dataset
-other than the bundled example (held-out seed), with an episode-clustered bootstrap bound rather than a point estimate.
+other than the bundled example (held-out seed and frame rate: 15 fps, so one-second chunks of 15 frames), with an
+episode-clustered bootstrap bound rather than a point estimate.
 
 The horizon is 3 chunks: these episodes last about 10 chunks, and an n that spans the whole episode turns n-step TD into
-G_t − V(s_t), which for the MC critic is its own regression residual, uncorrelated with anything V can represent (on this
-data MC with n = 10 is at chance: 0.51, bound 0.44). The simulated study uses n = 3 for the same reason. Even at n = 3
-MC separates least (0.56, bound 0.498 at these CI sizes), so for MC only the point estimate is asserted; the TD critics
-must clear chance with their bound."""
+G_t − V(s_t), which for the MC critic is its own regression residual. MC separates least reliably at any horizon: an MC
+V that fitted its returns exactly would give n-step TD advantages of exactly zero (the returns satisfy the n-step
+identity; see nbs/03_critic.ipynb), so what MC's advantages carry is how V generalises, and that varies with the data.
+On five held-out datasets (seeds 7-10 at 15 fps, seed 7 at 30 fps; 150 updates) MC's separation was 0.59, 0.51, 0.60,
+0.52 and 0.56, with 95% bounds 0.53, 0.46, 0.54, 0.45 and 0.50, while the TD critics' bounds were 0.59-0.82. So for MC
+only the point estimate is asserted; the TD critics must clear chance with their bound."""
 import numpy as np
 import pytest
 torch = pytest.importorskip("torch")
@@ -31,7 +34,7 @@ def lower_bound(adv, stalled, episode, n_boot=400, seed=0) -> float:
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    root = make_synth(tmp_path_factory.mktemp("synth") / "ds", SynthConfig(n_demo=20, n_rollout=20, n_takeover=20, seed=7))
+    root = make_synth(tmp_path_factory.mktemp("synth") / "ds", SynthConfig(n_demo=20, n_rollout=20, n_takeover=20, seed=7, fps=15))
     tab = load_synth(root)
     return tab, chunk_features(root, tab, PixelEncoder(8))
 
