@@ -8,7 +8,8 @@ V that fitted its returns exactly would give n-step TD advantages of exactly zer
 identity; see nbs/03_critic.ipynb), so what MC's advantages carry is how V generalises, and that varies with the data.
 On five held-out datasets (seeds 7-10 at 15 fps, seed 7 at 30 fps; 150 updates) MC's separation was 0.59, 0.51, 0.60,
 0.52 and 0.56, with 95% bounds 0.53, 0.46, 0.54, 0.45 and 0.50, while the TD critics' bounds were 0.59-0.82. So for MC
-only the point estimate is asserted; the TD critics must clear chance with their bound."""
+only the point estimate is asserted; the TD critics must clear chance with their bound. The paper finds the same: its MC
+configuration is "generally closer to chance" (Sec. V-B)."""
 import numpy as np
 import pytest
 torch = pytest.importorskip("torch")
