@@ -299,7 +299,7 @@ def train_actor(data: ActorData,  # training samples (`ActorData.from_table`)
     "Train the compact actor under `cfg.condition`; returns (actor, per-step log)."
     cfg = cfg or ActorConfig()
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-    rank, world = _rank_world()
+    rank, world = _rank_world(device)
     if world > 1 and str(device) == "cuda": device = f"cuda:{torch.cuda.current_device()}"
     actor_weights(cfg, data.batch(torch.arange(min(data.n, 2))))                       # fail early on a missing z
     actor = Actor(cfg, data, stats).to(device)
@@ -430,7 +430,7 @@ def train_policy(policy,  # a LeRobot PI05Policy / SmolVLAPolicy (e.g. `load_pol
                  progress: bool = True) -> pd.DataFrame:
     "Post-train a LeRobot policy with the weighted flow-matching objective; returns the per-step log."
     cfg = cfg or paper_actor_config(lr=2.5e-5, warmup=1000)
-    rank, world = _rank_world()
+    rank, world = _rank_world(next(policy.parameters()).device)
     policy.train()
     model = nn.parallel.DistributedDataParallel(policy) if world > 1 else policy
     opt = torch.optim.AdamW([p for p in policy.parameters() if p.requires_grad], lr=cfg.lr, weight_decay=cfg.weight_decay)

@@ -236,14 +236,18 @@ def save_checkpoint(critic: Critic, path: Path, step: int, gen: torch.Generator,
              "gens": gens, "aloe_gen": critic.gen.get_state(), "history": history, "device": gen.device.type}
     with atomic_path(path) as tmp: torch.save(state, tmp)
 
+def _gen_device(state: dict) -> str:
+    "The device kind a checkpoint's batch generator ran on (older checkpoints: from the state's size; a CPU one is 5056 bytes)."
+    return state.get("device") or ("cpu" if state["gens"][0].numel() == 5056 else "cuda")
+
 def load_checkpoint(critic: Critic, path: Path, gen: torch.Generator):
     "Restore a checkpoint into `critic` and this rank's `gen`; returns (step, history)."
     rank, world = _rank_world()
     state = torch.load(path, map_location="cpu", weights_only=False)   # generator states must stay CPU tensors; weights are copied over
     if state["cfg_key"] != _cfg_key(critic.cfg): raise ValueError(f"{path}: checkpoint was written with another configuration ({state['cfg']})")
     if len(state["gens"]) != world: raise ValueError(f"{path}: checkpoint was written by {len(state['gens'])} processes, this run has {world}")
-    if state.get("device", "cpu") != gen.device.type:
-        raise ValueError(f"{path}: checkpoint was written on {state.get('device', 'cpu')}, this run is on {gen.device.type}: its batch order cannot resume exactly")
+    if (was := _gen_device(state)) != gen.device.type:
+        raise ValueError(f"{path}: checkpoint was written on {was}, this run is on {gen.device.type}: its batch order cannot resume exactly")
     critic.load_state_dict(state["model"])
     if critic.opt_q: critic.opt_q.load_state_dict(state["opt_q"])
     if critic.opt_v: critic.opt_v.load_state_dict(state["opt_v"])
@@ -268,12 +272,14 @@ def launcher_env(env=os.environ) -> dict:
     env.setdefault("MASTER_ADDR", "127.0.0.1"); env.setdefault("MASTER_PORT", "29500")   # accelerate's defaults
     return env
 
-def _rank_world() -> tuple[int, int]:
+def _rank_world(device=None,  # the device this process trains on: a CPU one joins with gloo
+               ) -> tuple[int, int]:
     "(rank, world size); joins the process group that a launcher (torchrun, accelerate launch, mpirun) set up in the environment."
     import torch.distributed as dist
     if not dist.is_available(): return 0, 1
     if not dist.is_initialized() and int(launcher_env().get("WORLD_SIZE", "1")) > 1:
-        cpu = os.environ.get("ACCELERATE_USE_CPU", "").lower() in ("1", "true") or not torch.cuda.is_available()
+        cpu = (os.environ.get("ACCELERATE_USE_CPU", "").lower() in ("1", "true") or not torch.cuda.is_available()
+               or (device is not None and torch.device(device).type != "cuda"))
         if not cpu: torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))   # before NCCL starts, so it binds this GPU
         dist.init_process_group("gloo" if cpu else "nccl")
     return (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
@@ -297,7 +303,7 @@ def train_critic(table: pd.DataFrame,  # the chunk table
     "Train a critic; returns (critic, loss history)."
     cfg = cfg or CriticConfig()
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-    rank, world = _rank_world()
+    rank, world = _rank_world(device)
     if world > 1 and str(device) == "cuda": device = f"cuda:{torch.cuda.current_device()}"
     data = CriticData(table, feats, cfg, device)
     if cfg.method == "aloe" and sampler is None:

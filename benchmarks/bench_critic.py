@@ -1,4 +1,4 @@
-"""Critic update speed on this CPU at batch 2048, and the share of step time spent building batches.
+"""Critic update speed at batch 2048 (on this CPU, or `--device cuda`), and the share of step time spent building batches.
 
     python benchmarks/bench_critic.py [--rows 100000] [--steps 10] [--device cuda]
 

@@ -3,7 +3,7 @@ other than the bundled example (held-out seed and frame rate: 15 fps, so one-sec
 episode-clustered bootstrap bound rather than a point estimate.
 
 The horizon is 3 chunks: these episodes last about 10 chunks, and an n that spans the whole episode turns n-step TD into
-G_t − V(s_t), which for the MC critic is its own regression residual. MC separates least reliably at any horizon: an MC
+G_t − V(s_t), which for the MC critic is its own regression residual. MC separates least reliably at n = 3 too: an MC
 V that fitted its returns exactly would give n-step TD advantages of exactly zero (the returns satisfy the n-step
 identity; see nbs/03_critic.ipynb), so what MC's advantages carry is how V generalises, and that varies with the data.
 On five held-out datasets (seeds 7-10 at 15 fps, seed 7 at 30 fps; 150 updates) MC's separation was 0.59, 0.51, 0.60,

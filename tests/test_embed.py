@@ -14,8 +14,8 @@ def test_smolvlm_encoder_on_tiny_checkpoint(tmp_path):
     assert f.shape == (4, enc.dim) and np.isfinite(f).all()
     np.testing.assert_allclose(f[0], f[3], atol=1e-5)            # deterministic, batch-independent
     assert np.abs(f[0] - f[1]).max() > 1e-4                       # different images, different embeddings
-    half = SmolVLMEncoder(str(path), device="cpu", batch_size=2, dtype=torch.float16)   # the GPU's precision, on the CPU
-    assert half.model.dtype == torch.float16
+    half = SmolVLMEncoder(str(path), device="cpu", batch_size=2, dtype=torch.float16)   # float16 weights, as on a GPU by default
+    assert half.model.dtype == torch.float16 and half.name == enc.name + "-float16"
     fh = half.encode(imgs)
     assert fh.dtype == np.float32 and np.isfinite(fh).all() and np.abs(fh - f[:3]).max() > 0
     np.testing.assert_allclose(fh, f[:3], atol=0.05 * np.abs(f).max())
