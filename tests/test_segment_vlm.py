@@ -1,44 +1,28 @@
 """The VLM segmenter against a real chat-completions server on loopback: retries, validation, cache, secrets."""
-import json, logging, threading, time
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+import json, logging, time
 import numpy as np
 import pytest
 from advguide.segment import VLMSegmenter, VLMConfig, EpisodeInput, Failure
+from conftest import ChatEndpoint
 
 pytest.importorskip("openai")
 KEY = "sk-test-SECRET-1234567890"
 GOOD = {"segments": [{"subtask": 0, "start": 0, "end": 3, "completed": True}, {"subtask": 1, "start": 4, "end": 7, "completed": False}]}
 
-class ChatServer:
-    "A scripted OpenAI-compatible /v1/chat/completions endpoint: each request pops the next behaviour."
+class ChatServer(ChatEndpoint):
+    "The endpoint, scripted: each request pops the next behaviour (a reply text, an HTTP status, or a sleep, then a good reply)."
     def __init__(self):
-        self.script, self.requests = [], []
-        srv = self
-        class H(BaseHTTPRequestHandler):
-            def log_message(self, *a): pass
-            def do_POST(self):
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                srv.requests.append({"path": self.path, "auth": self.headers.get("Authorization"), "body": body})
-                kind, arg = srv.script.pop(0) if srv.script else ("status", 503)
-                if kind == "sleep": time.sleep(arg); kind, arg = "reply", json.dumps(GOOD)
-                if kind == "status":
-                    self.send_response(arg); self.send_header("Content-Type", "application/json"); self.end_headers()
-                    self.wfile.write(json.dumps({"error": {"message": f"scripted {arg}", "type": "server_error"}}).encode()); return
-                out = {"id": "c1", "object": "chat.completion", "created": 0, "model": body["model"],
-                       "choices": [{"index": 0, "message": {"role": "assistant", "content": arg}, "finish_reason": "stop"}],
-                       "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2}}
-                data = json.dumps(out).encode()
-                try:
-                    self.send_response(200); self.send_header("Content-Type", "application/json"); self.send_header("Content-Length", str(len(data)))
-                    self.end_headers(); self.wfile.write(data)
-                except (BrokenPipeError, ConnectionResetError): pass
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), H)
-        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+        self.script = []
+        super().__init__(self._next)
+
+    def _next(self, body):
+        kind, arg = self.script.pop(0) if self.script else ("status", 503)
+        if kind == "sleep": time.sleep(arg); return 200, json.dumps(GOOD)
+        return (arg, f"scripted {arg}") if kind == "status" else (200, arg)
 
 @pytest.fixture
 def server():
-    s = ChatServer(); yield s; s.httpd.shutdown()
+    s = ChatServer(); yield s; s.close()
 
 @pytest.fixture
 def episode():

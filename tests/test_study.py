@@ -7,6 +7,7 @@ pytest.importorskip("gym_aloha")
 from advguide.study import run_study, tiny_study, stage_path, findings, STUDY_CONDITIONS, MAIN, ABLATIONS, VLM_COLUMNS
 from advguide.figures import CONFIGS
 from advguide.trials import load_trials
+from conftest import ChatEndpoint
 
 @pytest.fixture(scope="module")
 def study(tmp_path_factory):
@@ -77,33 +78,18 @@ def test_tasks_run_in_parallel_processes(study):
     assert set(tm.task) == {"transfer", "insertion", "all"}
     with pytest.raises(ValueError, match="unknown task"): run_study(tiny_study(tasks=("transfer", "folding"), workers=2), d / "x", d / "work")
 
-class FakeVLM:
-    "An OpenAI-compatible endpoint on loopback that splits each episode evenly into the task's sub-tasks."
-    def __init__(self):
-        import threading, re
-        from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-        srv, self.requests = self, []
-        class H(BaseHTTPRequestHandler):
-            def log_message(self, *a): pass
-            def do_POST(self):
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                srv.requests.append({"auth": self.headers.get("Authorization"), "body": body})
-                text = body["messages"][0]["content"][0]["text"]
-                n, k = int(re.search(r"lasts (\d+) seconds", text).group(1)), len(re.findall(r"^\d+: ", text, re.M))
-                k = min(n, k); cuts = np.linspace(0, n, k + 1).round().astype(int)
-                segs = [{"subtask": i, "start": int(cuts[i]), "end": int(cuts[i + 1] - 1), "completed": i < k - 1} for i in range(k)]
-                out = json.dumps({"id": "c", "object": "chat.completion", "created": 0, "model": body["model"], "choices": [
-                    {"index": 0, "message": {"role": "assistant", "content": json.dumps({"segments": segs})}, "finish_reason": "stop"}]}).encode()
-                self.send_response(200); self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(out))); self.end_headers(); self.wfile.write(out)
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), H)
-        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
+def even_segments(body) -> tuple:
+    "A VLM's reply that splits the episode in the prompt evenly into the task's sub-tasks."
+    import re
+    text = body["messages"][0]["content"][0]["text"]
+    n, k = int(re.search(r"lasts (\d+) seconds", text).group(1)), len(re.findall(r"^\d+: ", text, re.M))
+    k = min(n, k); cuts = np.linspace(0, n, k + 1).round().astype(int)
+    return 200, json.dumps({"segments": [{"subtask": i, "start": int(cuts[i]), "end": int(cuts[i + 1] - 1), "completed": i < k - 1} for i in range(k)]})
 
 def test_vlm_segments_give_a_second_r_prog_where_an_endpoint_is_configured(study, monkeypatch):
     pytest.importorskip("openai")
     d, res, _ = study
-    key, vlm = "sk-study-SECRET-0987654321", FakeVLM()
+    key, vlm = "sk-study-SECRET-0987654321", ChatEndpoint(even_segments)
     try:
         monkeypatch.setenv("ADVGUIDE_VLM_MODEL", "fake-vlm"); monkeypatch.setenv("ADVGUIDE_VLM_BASE_URL", vlm.url)
         monkeypatch.setenv("OPENAI_API_KEY", key)
@@ -124,4 +110,4 @@ def test_vlm_segments_give_a_second_r_prog_where_an_endpoint_is_configured(study
         monkeypatch.delenv("ADVGUIDE_VLM_MODEL")
         with pytest.raises(ValueError, match="ADVGUIDE_VLM_MODEL"): run_study(tiny_study(vlm="on"), d / "outx", d / "work", log=lambda m: None)
         with pytest.raises(ValueError, match="vlm: expected"): run_study(tiny_study(vlm="yes"), d / "outx", d / "work", log=lambda m: None)
-    finally: vlm.httpd.shutdown()
+    finally: vlm.close()
