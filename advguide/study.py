@@ -319,13 +319,14 @@ def vlm_segments(task: str, cfg: StudyConfig, work: Path, roots: list, table: pd
     log(f"  VLM segments ({seg.model}) of {len(eps)} episodes")
     segs, fails = seg.segment(eps, table)
     for f in fails: log(f"  VLM failed on episode {f.episode} after {f.attempts} attempts: {f.error}")
+    segs.attrs["model"] = seg.model                                                  # the model the segmenter resolved
     return segs, fails
 
 def vlm_summary(task: str, vlm, table: pd.DataFrame) -> pd.DataFrame:
     "One row: how many episodes the VLM segmented, and its agreement with the ground-truth stages."
     segs, fails = vlm
     ag = agreement(segs, segments_from_stages(table), table) if len(segs) else {"chunk_accuracy": np.nan, "boundary_error_s": np.nan}
-    return pd.DataFrame([dict(task=task, model=os.environ.get("ADVGUIDE_VLM_MODEL", ""), episodes=int(table.episode.nunique()),
+    return pd.DataFrame([dict(task=task, model=segs.attrs.get("model", ""), episodes=int(table.episode.nunique()),
                               segmented=int(segs.episode.nunique()) if len(segs) else 0, failures=len(fails),
                               chunk_accuracy=ag["chunk_accuracy"], boundary_error_s=ag["boundary_error_s"])], columns=VLM_COLUMNS)
 
