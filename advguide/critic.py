@@ -237,8 +237,8 @@ def save_checkpoint(critic: Critic, path: Path, step: int, gen: torch.Generator,
     with atomic_path(path) as tmp: torch.save(state, tmp)
 
 def _gen_device(state: dict) -> str:
-    "The device kind a checkpoint's batch generator ran on (older checkpoints: from the state's size; a CPU one is 5056 bytes)."
-    return state.get("device") or ("cpu" if state["gens"][0].numel() == 5056 else "cuda")
+    "The device kind a checkpoint's batch generator ran on (older checkpoints: told by the size of its state, a CPU one's or not)."
+    return state.get("device") or ("cpu" if state["gens"][0].numel() == torch.Generator().get_state().numel() else "cuda")
 
 def load_checkpoint(critic: Critic, path: Path, gen: torch.Generator):
     "Restore a checkpoint into `critic` and this rank's `gen`; returns (step, history)."

@@ -12,7 +12,7 @@ and the exit status is 1 when any failed.
   SmolVLM checkpoint, the tiny SmolVLA and pi0.5 policies' own vision towers;
 - the compact actor trains on the device and resumes;
 - update speed at batch 2048 (the small default critic and the paper preset) on the device."""
-import argparse, importlib.util, json, sys, tempfile, time, traceback
+import argparse, functools, importlib.util, json, sys, tempfile, time, traceback
 from pathlib import Path
 import numpy as np
 import torch
@@ -32,8 +32,14 @@ def cosine(a, b) -> float:
     "Smallest row-wise cosine similarity of two feature arrays."
     return float(((a * b).sum(1) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)).min())
 
+@functools.cache
+def example():
+    "The bundled example's chunk table and pixel features, read once for the critic and actor checks."
+    tab = load_synth(example_root())
+    return tab, chunk_features(example_root(), tab, PixelEncoder(8))
+
 def check_critics(device):
-    tab = load_synth(example_root()); feats = chunk_features(example_root(), tab, PixelEncoder(8))
+    tab, feats = example()
     out = {}
     for method in ("iql", "aloe", "mc"):
         cfg = CriticConfig(method, updates=40, batch_size=64, checkpoint_every=10)
@@ -63,7 +69,7 @@ def check_encoders(device):
     return out
 
 def check_actor(device):
-    tab = load_synth(example_root()); feats = chunk_features(example_root(), tab, PixelEncoder(8))
+    tab, feats = example()
     data = ActorData.from_table(tab, feats)
     cfg = ActorConfig(hidden=64, n_layers=2, batch_size=64, updates=30, warmup=5, checkpoint_every=10)
     _, full = train_actor(data, cfg, device=device, progress=False)
