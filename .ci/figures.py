@@ -54,7 +54,9 @@ def plan(nbs: list, grid: list, runs_dir: Path) -> list[tuple]:
     for nb in nbs:
         for p in combos:
             if sweep and "out_dir" not in p:
-                d = runs_dir / nb.stem / tag({k: p[k] for k in swept}); p = {**p, "out_dir": str(d)}; out = d / nb.name
+                d = runs_dir / nb.stem / tag({k: p[k] for k in swept})
+                p = {**p, "out_dir": str(d)}
+                out = d / nb.name
             else: out = runs_dir / nb.name
             runs.append((nb, p, out))
     return runs
@@ -73,7 +75,9 @@ def sim_plan(nbs: list, grid: list, runs_dir: Path, sim_dir: Path) -> tuple[list
             if nb.stem != stem or (stem == "ablation" and sim_dir.resolve() == SIM_DIR.resolve()): continue   # ablation: its defaults read data/sim
             files = {k: sim_dir / f for k, f in inputs.items()}
             gone = [shown(f) for f in files.values() if not f.is_file()]
-            if gone: notes.append(f"sim rendering of {nb.stem}: skipped, no {', '.join(gone)}"); continue
+            if gone:
+                notes.append(f"sim rendering of {nb.stem}: skipped, no {', '.join(gone)}")
+                continue
             runs.append((nb, {**fixed, **{k: shown(f) for k, f in files.items()}, **params}, runs_dir / f"sim_{nb.name}"))
     return runs, notes
 

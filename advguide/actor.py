@@ -11,7 +11,8 @@ import numpy as np
 import pandas as pd
 import torch
 import torch.nn as nn
-from .data import atomic_path, read_frames
+from .core import atomic_path
+from .data import read_frames
 from .embed import ChunkFeatures
 from .critic import _rank_world
 from .weights import CONDITIONS, batch_weights
@@ -33,7 +34,8 @@ def sample_time(n: int,  # number of times to draw
     else:
         seed = int(torch.randint(2**62, (1,), generator=generator))
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed); b = torch.distributions.Beta(float(alpha), float(beta)).sample((n,))
+            torch.manual_seed(seed)
+            b = torch.distributions.Beta(float(alpha), float(beta)).sample((n,))
     return b * scale + offset
 
 # %% ../nbs/09_actor.ipynb #46527240
@@ -107,7 +109,9 @@ class VelocityNet(nn.Module):
     def __init__(self, obs_dim: int, chunk: int, act_dim: int, cfg: ActorConfig):
         super().__init__()
         self.shape, self.time_dim, d, layers = (chunk, act_dim), cfg.time_dim, obs_dim + chunk * act_dim + cfg.time_dim, []
-        for _ in range(cfg.n_layers): layers += [nn.Linear(d, cfg.hidden), nn.SiLU()]; d = cfg.hidden
+        for _ in range(cfg.n_layers):
+            layers += [nn.Linear(d, cfg.hidden), nn.SiLU()]
+            d = cfg.hidden
         self.net = nn.Sequential(*layers, nn.Linear(d, chunk * act_dim))
 
     def forward(self, obs, x_t, t):
@@ -169,11 +173,14 @@ class Actor(nn.Module):
         stats = stats or data
         self.cfg, (self.chunk, self.act_dim) = cfg, data.act.shape[1:]
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(cfg.seed); self.net = VelocityNet(data.obs.shape[1], self.chunk, self.act_dim, cfg)
+            torch.manual_seed(cfg.seed)
+            self.net = VelocityNet(data.obs.shape[1], self.chunk, self.act_dim, cfg)
         std = lambda x: x.std(0).clamp_min(max(1e-3, 0.1 * x.std(0).mean().item())) if len(x) > 1 else torch.ones_like(x[0])
         act = stats.act[stats.mask]
-        self.register_buffer("obs_mu", stats.obs.mean(0)); self.register_buffer("obs_sd", std(stats.obs))
-        self.register_buffer("act_mu", act.mean(0)); self.register_buffer("act_sd", std(act))
+        self.register_buffer("obs_mu", stats.obs.mean(0))
+        self.register_buffer("obs_sd", std(stats.obs))
+        self.register_buffer("act_mu", act.mean(0))
+        self.register_buffer("act_sd", std(act))
         self.ema = copy.deepcopy(self.net).requires_grad_(False) if cfg.ema > 0 else None
 
     def losses(self, b: dict, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -228,17 +235,23 @@ def actor_update(actor, opt, sched, cfg: ActorConfig, b: dict, noise, t, sources
     w = actor_weights(cfg, b).to(b["act"].device)
     den, log = w.sum(), weight_log(w, b["source"], sources)
     log.update(lr=opt.param_groups[0]["lr"], skipped=bool(den <= 0), loss=float("nan"))
-    if not den > 0: _advance(sched); return log                                      # zero-weight rule: skip, count
+    if not den > 0:
+        _advance(sched)
+        return log                                      # zero-weight rule: skip, count
     part = _share(len(w), rank, world)
     if not (w[part] > 0).all(): part = torch.arange(len(w), device=w.device)[part][w[part] > 0]   # zero weights add nothing
     num = (w[part] * actor.losses({k: v[part] for k, v in b.items()}, noise[part], t[part])).sum()
-    opt.zero_grad(set_to_none=True); (num * world / den).backward()                    # DDP averages: global Eq. 5
-    nn.utils.clip_grad_norm_(actor.parameters(), cfg.grad_clip); opt.step(); sched.step()
+    opt.zero_grad(set_to_none=True)
+    (num * world / den).backward()                    # DDP averages: global Eq. 5
+    nn.utils.clip_grad_norm_(actor.parameters(), cfg.grad_clip)
+    opt.step()
+    sched.step()
     if actor.ema is not None:
         with torch.no_grad(): torch._foreach_lerp_(list(actor.ema.parameters()), list(_inner(actor.net).parameters()), cfg.ema)
     if world > 1:
         import torch.distributed as dist
-        num = num.detach().clone(); dist.all_reduce(num)
+        num = num.detach().clone()
+        dist.all_reduce(num)
     log["loss"] = (num / den).item()
     return log
 
@@ -248,7 +261,8 @@ def _advance(sched):
     "Advance the schedule of a skipped step (torch warns when no optimizer step came first)."
     import warnings
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning); sched.step()
+        warnings.simplefilter("ignore", UserWarning)
+        sched.step()
 
 # %% ../nbs/09_actor.ipynb #c52684c5
 def _cfg_key(cfg: ActorConfig) -> str:
@@ -267,7 +281,9 @@ def load_actor_checkpoint(path: Path, actor, opt, sched, gen: torch.Generator, c
     "Restore a checkpoint; returns (step, history). A checkpoint of another configuration is an error."
     state = torch.load(path, map_location="cpu", weights_only=False)
     if state["cfg_key"] != _cfg_key(cfg): raise ValueError(f"{path}: checkpoint was written with another configuration")
-    _load_state(actor, state["model"]); opt.load_state_dict(state["opt"]); sched.load_state_dict(state["sched"])
+    _load_state(actor, state["model"])
+    opt.load_state_dict(state["opt"])
+    sched.load_state_dict(state["sched"])
     gen.set_state(state["gen"])
     return state["step"], state["history"]
 
@@ -361,7 +377,8 @@ def frame_labels(table: pd.DataFrame,  # chunk table of one dataset
     "Per-frame weight labels (chunk row, human, z, source) of the frames the table's chunks cover, by dataset frame index."
     if table["dataset"].nunique() != 1: raise ValueError("frame_labels needs the chunk table of one dataset (frame indices are per dataset)")
     if z is not None and len(z) != len(table): raise ValueError(f"z has {len(z)} rows, the chunk table has {len(table)}")
-    n = table.n_frames.to_numpy(); row = np.repeat(np.arange(len(table)), n)
+    n = table.n_frames.to_numpy()
+    row = np.repeat(np.arange(len(table)), n)
     start = np.repeat(np.cumsum(n) - n, n)
     lab = pd.DataFrame({"index": table["index"].to_numpy()[row] + np.arange(len(row)) - start, "row": row,
                         "human": table.human.to_numpy()[row], "source": table.source.astype(str).to_numpy()[row]})
@@ -384,7 +401,8 @@ class PolicyBatches:
             if c in labels and not np.isfinite(labels[c]).all(): raise ValueError(f"labels {c} contains NaN or inf")
         if "w" in labels and (labels.w < 0).any(): raise ValueError("labels w has negative weights")
         self.ds, self.lab = dataset, labels.reset_index(drop=True)
-        cat = pd.Categorical(labels.source); self.source, self.sources = cat.codes.astype(np.int64), [str(s) for s in cat.categories]
+        cat = pd.Categorical(labels.source)
+        self.source, self.sources = cat.codes.astype(np.int64), [str(s) for s in cat.categories]
 
     def __len__(self): return len(self.lab)
 
@@ -456,15 +474,22 @@ def _policy_update(policy, model, opt, sched, cfg, batches, preprocess, rows, pa
     w = actor_weights(cfg, lab)
     den, log = w.sum(), weight_log(w, lab["source"], batches.sources)
     log.update(lr=opt.param_groups[0]["lr"], skipped=bool(den <= 0), loss=float("nan"))
-    if not den > 0: _advance(sched); return log
+    if not den > 0:
+        _advance(sched)
+        return log
     batch = preprocess(batches(rows[part])[0])
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed); per = model(batch, reduction="none")[0]
+        torch.manual_seed(seed)
+        per = model(batch, reduction="none")[0]
     num = (w[part].to(per.device) * per).sum()
-    opt.zero_grad(set_to_none=True); (num * world / den.to(per.device)).backward()
-    nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip); opt.step(); sched.step()
+    opt.zero_grad(set_to_none=True)
+    (num * world / den.to(per.device)).backward()
+    nn.utils.clip_grad_norm_(policy.parameters(), cfg.grad_clip)
+    opt.step()
+    sched.step()
     if world > 1:
         import torch.distributed as dist
-        num = num.detach().clone(); dist.all_reduce(num)
+        num = num.detach().clone()
+        dist.all_reduce(num)
     log["loss"] = (num / den.to(num.device)).item()
     return log

@@ -38,7 +38,8 @@ def _check(name: str, x, n: int | None = None, finite: bool = True):
 # %% ../nbs/04_advantage.ipynb #3c29f55a
 def q_minus_v(q, v):
     "The Q−V advantage (Eq. 2), `q - v`, for aligned arrays or tensors."
-    _check("q", q); _check("v", v, len(_np(q)))
+    _check("q", q)
+    _check("v", v, len(_np(q)))
     return q - v
 
 # %% ../nbs/04_advantage.ipynb #6f3b539a
@@ -70,13 +71,15 @@ def _add_reward_sum(out, r, pos, term, t_near, cnt_near, n, gamma):
     N, k = len(r), np.flatnonzero(r != 0)                 # (on a bool mask: several times faster than on floats)
     if not np.isfinite(r[k]).all(): raise ValueError(f"reward has NaN or inf at row {int(k[~np.isfinite(r[k])][0])}")
     if len(k) * 4 < N:                                    # sparse: each reward feeds the rows before it
-        s = np.searchsorted(pos, k); start = np.r_[0, pos[:-1] + 1][s]
+        s = np.searchsorted(pos, k)
+        start = np.r_[0, pos[:-1] + 1][s]
         use = (k < pos[s]) | term[s]                        # a truncated stop's own reward is never summed
         for j in range(n):
             ok = use & (k - j >= start)
             out[k[ok] - j] += gamma ** j * r[k[ok]]
         return out
-    cnt = np.full(N, n, np.int64); cnt[t_near] = cnt_near
+    cnt = np.full(N, n, np.int64)
+    cnt[t_near] = cnt_near
     rp = np.r_[r, np.zeros(n, r.dtype)]
     for j in range(n): out += np.where(cnt > j, gamma ** j * rp[j:j + N], 0)
     return out
@@ -86,12 +89,15 @@ def nstep_td(reward, done, v, v_target, episode, n: int = 10, gamma: float = 0.9
     "Chunk-level n-step TD advantage (Eq. 3), never reading across an episode boundary."
     if not isinstance(n, (int, np.integer)) or n < 1: raise ValueError(f"n must be an integer >= 1, got {n!r}")
     if not 0 < gamma <= 1: raise ValueError(f"gamma must be in (0, 1], got {gamma!r}")
-    r = _check("reward", reward, finite=False); N = len(r)           # zeros are finite: checked on its nonzeros below
+    r = _check("reward", reward, finite=False)
+    N = len(r)           # zeros are finite: checked on its nonzeros below
     d, vv, vt = _check("done", done, N), _check("v", v, N), _check("v_target", v_target, N)
-    pos = stop_rows(d, episode_ends(episode, N)); term = d[pos] != 0
+    pos = stop_rows(d, episode_ends(episode, N))
+    term = d[pos] != 0
     adv = np.empty(N, np.result_type(vv.dtype, vt.dtype, np.float32))
     np.multiply(vt[n:], gamma ** n, out=adv[:max(N - n, 0)])          # far rows: gamma^n V_target(s_{t+n})
-    t, s = _near_rows(pos, n); L = pos[s] - t
+    t, s = _near_rows(pos, n)
+    L = pos[s] - t
     adv[t] = np.where(term[s], 0.0, gamma ** L * vt[pos[s]])         # near rows: cut at the stop
     _add_reward_sum(adv, r, pos, term, t, L + term[s], n, gamma)
     adv -= vv
@@ -101,14 +107,17 @@ def nstep_td(reward, done, v, v_target, episode, n: int = 10, gamma: float = 0.9
 def mc_returns(reward, done, episode, gamma: float = 0.96):
     "Discounted Monte Carlo return G_t = r_t + gamma (1 - d_t) G_{t+1}, within each episode."
     if not 0 < gamma <= 1: raise ValueError(f"gamma must be in (0, 1], got {gamma!r}")
-    r = _check("reward", reward); N = len(r)
+    r = _check("reward", reward)
+    N = len(r)
     d, ends = _check("done", done, N), episode_ends(episode, N)
-    last = np.zeros(N, bool); last[ends] = True
+    last = np.zeros(N, bool)
+    last[ends] = True
     a = r.astype(np.float64).copy()
     b = np.where((d != 0) | last, 0.0, gamma)
     s = 1
     while s < N and b.any():
         a[:-s] += b[:-s] * a[s:]
-        b[:-s] *= b[s:]; b[-s:] = 0
+        b[:-s] *= b[s:]
+        b[-s:] = 0
         s *= 2
     return _like(a.astype(np.result_type(r.dtype, np.float32), copy=False), reward)

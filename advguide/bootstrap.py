@@ -65,7 +65,8 @@ def _stratified(x, g, G, n_boot, rng):
     "Resampled statistics and jackknife values of the mean of stratum means."
     boot, jack, stat = np.zeros(n_boot), np.empty(len(x)), 0.0
     for k in range(G):
-        xi = x[g == k]; nk = len(xi)
+        xi = x[g == k]
+        nk = len(xi)
         boot += _resampled_means(xi, n_boot, rng) / G
         stat += xi.mean() / G
         jack[g == k] = (xi.sum() - xi) / max(nk - 1, 1) / G - xi.mean() / G   # change of this stratum's term
@@ -96,11 +97,13 @@ def bootstrap_mean(x,  # per-unit scores (events, pairs, trials)
     rng, n = np.random.default_rng(seed), len(x)
     if strata is not None:
         g, G = _groups_of(strata, n, "strata")
-        stat, boot, jack = _stratified(x, g, G, n_boot, rng); what = "units within strata"
+        stat, boot, jack = _stratified(x, g, G, n_boot, rng)
+        what = "units within strata"
     elif cluster is not None:
         g, G = _groups_of(cluster, n, "cluster")
         if G < 2: raise ValueError("cluster resampling needs at least 2 clusters")
-        stat, boot, jack = _clustered(x, g, G, n_boot, rng); what = "clusters"
+        stat, boot, jack = _clustered(x, g, G, n_boot, rng)
+        what = "clusters"
     else:
         stat, boot, jack, what = x.mean(), _resampled_means(x, n_boot, rng), (x.sum() - x) / (n - 1), "iid units"
     alpha = (1 - level) / 2

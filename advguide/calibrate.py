@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 import numpy as np
 import pandas as pd
-from .data import atomic_path
+from .core import atomic_path
 
 # %% auto #0
 __all__ = ['RULES', 'value_bins', 'temporal_bins', 'group_stats', 'merge_stats', 'Calibrator', 'fit', 'transform',
@@ -70,7 +70,8 @@ def group_stats(u: np.ndarray, g: np.ndarray, n_groups: int) -> tuple[np.ndarray
 def merge_stats(cnt, mu, ss, parts: int):
     "Pool consecutive runs of `parts` groups (the bins of one source): (count, mean, sum of squares) per run."
     c, m, q = (a.reshape(-1, parts) for a in (cnt, mu, ss))
-    n = c.sum(1); mean = (c * m).sum(1) / np.maximum(n, 1)
+    n = c.sum(1)
+    mean = (c * m).sum(1) / np.maximum(n, 1)
     return n, mean, (q + c * (m - mean[:, None]) ** 2).sum(1)      # within-bin + between-bin sums of squares
 
 # %% ../nbs/07_calibrate.ipynb #758fb3ed
@@ -127,7 +128,8 @@ def _drop_unused(self):
     keep = np.repeat(used, self.bins)
     self.sources = [s for s, k in zip(self.sources, used) if k]
     self.mu, self.scale = self.mu[keep], self.scale[keep]
-    self.stats = self.stats[keep].reset_index(drop=True); self.source_stats = self.source_stats[used].reset_index(drop=True)
+    self.stats = self.stats[keep].reset_index(drop=True)
+    self.source_stats = self.source_stats[used].reset_index(drop=True)
     return self
 
 Calibrator._fit_groups, Calibrator._drop_unused = _fit_groups, _drop_unused
@@ -135,7 +137,8 @@ Calibrator._fit_groups, Calibrator._drop_unused = _fit_groups, _drop_unused
 # %% ../nbs/07_calibrate.ipynb #0b847311
 def fit(self, u, source, key=None):
     "Compute and freeze per-source (and per-bin) statistics of raw advantages `u`."
-    u = _finite("u", u); n = len(u)
+    u = _finite("u", u)
+    n = len(u)
     if n == 0: raise ValueError("u is empty: nothing to fit")
     s, self.sources = _codes(source, n)
     return self._fit_groups(u, s * self.bins + self._bin_ids(key, n))._drop_unused()
@@ -150,13 +153,15 @@ def _apply(self, u: np.ndarray, g: np.ndarray) -> np.ndarray:
 def transform(self, u, source, key=None) -> np.ndarray:
     "Calibrated advantages z with the frozen statistics (Raw returns `u` unchanged)."
     if self.sources is None: raise ValueError("Calibrator is not fitted: call fit() or load() first")
-    u = _finite("u", u); n = len(u)
+    u = _finite("u", u)
+    n = len(u)
     s, _ = _codes(source, n, self.sources)
     return self._apply(u, s * self.bins + self._bin_ids(key, n))
 
 def fit_transform(self, u, source, key=None) -> np.ndarray:
     "`fit` then `transform` on the same data (group ids computed once)."
-    u = _finite("u", u); n = len(u)
+    u = _finite("u", u)
+    n = len(u)
     if n == 0: raise ValueError("u is empty: nothing to fit")
     s, self.sources = _codes(source, n)
     g = s * self.bins + self._bin_ids(key, n)

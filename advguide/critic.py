@@ -13,7 +13,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from .advantage import mc_returns
-from .data import atomic_path
+from .core import atomic_path
 from .embed import ChunkFeatures
 
 # %% auto #0
@@ -62,7 +62,8 @@ class Standardize(nn.Module):
     def __init__(self, x: torch.Tensor):
         super().__init__()
         flat = x.reshape(-1, x.shape[-1]).float()
-        self.register_buffer("mean", flat.mean(0)); self.register_buffer("std", flat.std(0).clamp_min(1e-6))
+        self.register_buffer("mean", flat.mean(0))
+        self.register_buffer("std", flat.std(0).clamp_min(1e-6))
     def forward(self, x): return (x - self.mean) / self.std
 
 # %% ../nbs/03_critic.ipynb #74eadfd6
@@ -78,8 +79,10 @@ class ValueNet(nn.Module):
         if cfg.arch == "mlp":
             din = n_cam * img.shape[2] + st.shape[1] + (n_grp * example["act"].shape[2] if with_action else 0)
             layers = [nn.Linear(din, cfg.hidden), nn.GELU()] + [m for _ in range(cfg.n_layers - 1) for m in (nn.Linear(cfg.hidden, cfg.hidden), nn.GELU())]
-            self.mlp = nn.Sequential(*layers, nn.Linear(cfg.hidden, 1)); return
-        self.cam = nn.Linear(img.shape[2], d); self.state = nn.Linear(st.shape[1], d)
+            self.mlp = nn.Sequential(*layers, nn.Linear(cfg.hidden, 1))
+            return
+        self.cam = nn.Linear(img.shape[2], d)
+        self.state = nn.Linear(st.shape[1], d)
         self.pos = nn.Parameter(torch.randn(n_cam + 1 + n_grp, d) * 0.02)
         if with_action: self.act = nn.Linear(example["act"].shape[2], d)
         layer = nn.TransformerEncoderLayer(d, cfg.n_heads, cfg.hidden, dropout=0.0, batch_first=True, norm_first=True)
@@ -118,9 +121,11 @@ class CriticData:
         if len(feats) != n: raise ValueError(f"features have {len(feats)} rows, the chunk table has {n}")
         for name, a in (("camera embeddings", feats.images), ("state", feats.state), ("actions", feats.actions), ("reward", table.reward.to_numpy())):
             if not np.isfinite(a).all(): raise ValueError(f"{name} contain NaN or inf")
-        C, A = feats.actions.shape[1:]; g = cfg.action_group
+        C, A = feats.actions.shape[1:]
+        g = cfg.action_group
         if C % g: raise ValueError(f"action_group={g} must divide the chunk length {C}")
-        nxt = table.next_row.to_numpy(); nxt = np.where(nxt < 0, np.arange(n), nxt)
+        nxt = table.next_row.to_numpy()
+        nxt = np.where(nxt < 0, np.arange(n), nxt)
         t = lambda a, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(a), dtype=dt, device=device)
         self.img, self.state, self.act = t(feats.images), t(feats.state), t(feats.actions.reshape(n, C // g, g * A))
         self.reward, self.done, self.next = t(table.reward.to_numpy()), t(table.done.to_numpy()), t(nxt, torch.long)
@@ -147,7 +152,8 @@ class LinearGaussianSampler:
         self.mu, self.sd = x.mean(0), x.std(0).clamp_min(1e-6)
         xs = torch.cat([(x - self.mu) / self.sd, torch.ones(len(x), 1, device=x.device)], 1)
         self.w = torch.linalg.solve(xs.T @ xs + self.ridge * torch.eye(xs.shape[1], device=x.device), xs.T @ y)
-        self.noise = (y - xs @ self.w).std(0); self.shape = data.act.shape[1:]
+        self.noise = (y - xs @ self.w).std(0)
+        self.shape = data.act.shape[1:]
         self.lo, self.hi = y.min(0).values, y.max(0).values
         return self
 
@@ -185,8 +191,10 @@ Critic._sample = _sample
 # %% ../nbs/03_critic.ipynb #0730d80c
 def _step(self, net, opt, loss):
     "Backward, clip, optimizer step."
-    opt.zero_grad(set_to_none=True); loss.backward()
-    nn.utils.clip_grad_norm_(net.parameters(), self.cfg.grad_clip); opt.step()
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    nn.utils.clip_grad_norm_(net.parameters(), self.cfg.grad_clip)
+    opt.step()
 
 @torch.no_grad()
 def _ema(self):
@@ -205,14 +213,17 @@ def update(self, b: dict) -> dict:
             if cfg.method == "aloe": cont = self.q_target(b["next_img"], b["next_state"], self._sample(b["next_img"], b["next_state"], 1)[:, 0])
             else: cont = self.v_target(b["next_img"], b["next_state"])
             y = b["reward"] + cfg.gamma * (1 - b["done"]) * cont                  # Eq. 1
-        lq = td_loss(self.q(b["img"], b["state"], b["act"]), y); self._step(self.q, self.opt_q, lq); out["q_loss"] = lq.item()
+        lq = td_loss(self.q(b["img"], b["state"], b["act"]), y)
+        self._step(self.q, self.opt_q, lq)
+        out["q_loss"] = lq.item()
     if self.v is not None:
         v = self.v(b["img"], b["state"])
         if cfg.method == "mc": lv = mc_loss(v, b["returns"])
         else:
             with torch.no_grad(): q_data = self.q_target(b["img"], b["state"], b["act"])
             lv = expectile_loss(q_data - v, cfg.tau)
-        self._step(self.v, self.opt_v, lv); out["v_loss"] = lv.item()
+        self._step(self.v, self.opt_v, lv)
+        out["v_loss"] = lv.item()
     self._ema()
     return out
 
@@ -229,7 +240,8 @@ def save_checkpoint(critic: Critic, path: Path, step: int, gen: torch.Generator,
     gens = [gen.get_state()]
     if world > 1:
         import torch.distributed as dist
-        gens = [None] * world; dist.all_gather_object(gens, gen.get_state())
+        gens = [None] * world
+        dist.all_gather_object(gens, gen.get_state())
     if rank: return
     state = {"step": step, "cfg_key": _cfg_key(critic.cfg), "cfg": asdict(critic.cfg), "model": critic.state_dict(),
              "opt_q": critic.opt_q.state_dict() if critic.opt_q else None, "opt_v": critic.opt_v.state_dict() if critic.opt_v else None,
@@ -251,7 +263,8 @@ def load_checkpoint(critic: Critic, path: Path, gen: torch.Generator):
     critic.load_state_dict(state["model"])
     if critic.opt_q: critic.opt_q.load_state_dict(state["opt_q"])
     if critic.opt_v: critic.opt_v.load_state_dict(state["opt_v"])
-    gen.set_state(state["gens"][rank]); critic.gen.set_state(state["aloe_gen"])
+    gen.set_state(state["gens"][rank])
+    critic.gen.set_state(state["aloe_gen"])
     return state["step"], state["history"]
 
 # %% ../nbs/03_critic.ipynb #0b448cce
@@ -269,7 +282,8 @@ def launcher_env(env=os.environ) -> dict:
     got = {k: next((env[n] for n in names if n in env), None) for k, names in MPI_ENV.items()}
     if got["RANK"] is None or got["WORLD_SIZE"] is None: return env                 # not launched by MPI: one process
     env.update(RANK=got["RANK"], WORLD_SIZE=got["WORLD_SIZE"], LOCAL_RANK=got["LOCAL_RANK"] or got["RANK"])
-    env.setdefault("MASTER_ADDR", "127.0.0.1"); env.setdefault("MASTER_PORT", "29500")   # accelerate's defaults
+    env.setdefault("MASTER_ADDR", "127.0.0.1")
+    env.setdefault("MASTER_PORT", "29500")   # accelerate's defaults
     return env
 
 def _rank_world(device=None,  # the device this process trains on: a CPU one joins with gloo
@@ -336,12 +350,15 @@ def critic_outputs(critic: Critic, batch_size: int = 4096) -> pd.DataFrame:
         img, st, act = data.img[idx], data.state[idx], data.act[idx]
         cols["q"].append(critic.q(img, st, act) if critic.q is not None else torch.full((len(idx),), float("nan")))
         if cfg.method == "aloe":
-            a = critic._sample(img, st, cfg.policy_samples, gen); k = a.shape[1]
+            a = critic._sample(img, st, cfg.policy_samples, gen)
+            k = a.shape[1]
             rep = lambda x: x.repeat_interleave(k, 0)
             flat = a.reshape(len(idx) * k, *a.shape[2:])
             cols["v"].append(critic.q(rep(img), rep(st), flat).reshape(-1, k).mean(1))
             cols["v_target"].append(critic.q_target(rep(img), rep(st), flat).reshape(-1, k).mean(1))
-        else: cols["v"].append(critic.v(img, st)); cols["v_target"].append(critic.v_target(img, st))
+        else:
+            cols["v"].append(critic.v(img, st))
+            cols["v_target"].append(critic.v_target(img, st))
     return pd.DataFrame({k: torch.cat(v).float().cpu().numpy() for k, v in cols.items()})
 
 def save_outputs(out: pd.DataFrame, cfg: CriticConfig, path) -> Path:
@@ -361,21 +378,26 @@ def load_outputs(path) -> tuple[pd.DataFrame, CriticConfig]:
 # %% ../nbs/03_critic.ipynb #645e02d3
 def chain_dataset(n_episodes: int = 300, K: int = 4, p: float = 0.6, seed: int = 0):
     "A chain MDP dataset (table, features) with one-hot states and +-1 actions, for exact value checks."
-    rng = np.random.default_rng(seed); rows = []
+    rng = np.random.default_rng(seed)
+    rows = []
     for e in range(n_episodes):
         k, t = 0, 0
         while k < K:
             good = rng.random() < p
-            rows.append((e, t, k, good, float(good and k == K - 1), int(good and k == K - 1))); k += good; t += 1
+            rows.append((e, t, k, good, float(good and k == K - 1), int(good and k == K - 1)))
+            k += good
+            t += 1
     df = pd.DataFrame(rows, columns=["episode", "t", "state", "good", "reward", "done"])
-    df["next_row"] = np.where(df.done == 1, -1, np.arange(len(df)) + 1); df["source"] = "demo"
+    df["next_row"] = np.where(df.done == 1, -1, np.arange(len(df)) + 1)
+    df["source"] = "demo"
     oh = np.eye(K, dtype=np.float32)[df.state.to_numpy()]
     act = np.where(df.good, 1.0, -1.0).astype(np.float32)[:, None, None]
     return df, ChunkFeatures(oh[:, None, :], oh, act, np.ones((len(df), 1), bool), ["onehot"])
 
 def chain_values(K: int = 4, p: float = 0.6, gamma: float = 0.96):
     "Behaviour V(k), Q(k, good), Q(k, bad) of `chain_dataset`."
-    V = np.zeros(K); V[K - 1] = p / (1 - (1 - p) * gamma)
+    V = np.zeros(K)
+    V[K - 1] = p / (1 - (1 - p) * gamma)
     for k in range(K - 2, -1, -1): V[k] = p * gamma * V[k + 1] / (1 - (1 - p) * gamma)
     qg = np.r_[gamma * V[1:], 1.0]
     return V, qg, gamma * V

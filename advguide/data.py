@@ -4,8 +4,7 @@
 
 # %% ../nbs/00_data.ipynb #008b1a54
 from __future__ import annotations
-import json, os, shutil, tempfile
-from contextlib import contextmanager
+import json, os
 from pathlib import Path
 import numpy as np
 import pandas as pd
@@ -14,9 +13,9 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 # %% auto #0
-__all__ = ['SOURCES', 'TABLE_COLUMNS', 'HUMAN_RULES', 'AGGS', 'DatasetError', 'atomic_path', 'atomic_dir', 'read_info',
-           'read_episodes', 'read_frames', 'frame_layout', 'chunk_starts', 'chunk_human', 'aggregate', 'next_rows',
-           'load_chunks', 'chunk_summary', 'example_root', 'tour']
+__all__ = ['SOURCES', 'TABLE_COLUMNS', 'HUMAN_RULES', 'AGGS', 'DatasetError', 'read_info', 'read_episodes', 'read_frames',
+           'frame_layout', 'chunk_starts', 'chunk_human', 'aggregate', 'next_rows', 'load_chunks', 'chunk_summary',
+           'example_root', 'tour']
 
 # %% ../nbs/00_data.ipynb #90e05926
 class DatasetError(ValueError):
@@ -25,30 +24,6 @@ class DatasetError(ValueError):
 SOURCES = ("demo", "rollout", "takeover")  # data sources, in the order of their integer codes 0, 1, 2
 TABLE_COLUMNS = ("episode", "t", "frame", "index", "n_frames", "partial", "source", "human", "human_frac", "reward", "done",
                  "success", "rel_time", "n_chunks", "subtask", "task_index", "next_row", "dataset", "src_episode")
-
-# %% ../nbs/00_data.ipynb #b5f90f32
-@contextmanager
-def atomic_path(path):
-    "Yield a temporary path next to `path`; on success it replaces `path` (atomic rename), on error it is removed."
-    path = Path(path); path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=path.suffix or ".tmp"); os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp): os.remove(tmp)
-
-# %% ../nbs/00_data.ipynb #47129dc2
-@contextmanager
-def atomic_dir(path):
-    "Yield a not-yet-existing folder path next to `path`; on success it replaces `path` by renames, on error it is removed."
-    path = Path(path); path.parent.mkdir(parents=True, exist_ok=True)
-    work = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}."))
-    try:
-        yield work / "new"
-        if path.exists() or path.is_symlink(): os.replace(path, work / "old")
-        os.replace(work / "new", path); os.chmod(path, 0o755)
-    finally: shutil.rmtree(work, ignore_errors=True)
 
 # %% ../nbs/00_data.ipynb #cbce2720
 def read_info(root: str | Path) -> dict:
@@ -109,7 +84,8 @@ def frame_layout(episode: np.ndarray, frame: np.ndarray, root="dataset") -> tupl
     lengths = np.diff(np.r_[starts, len(episode)])
     bad = np.flatnonzero(frame != np.arange(len(frame)) - np.repeat(starts, lengths))
     if len(bad):
-        r = int(bad[0]); ep = int(episode[r])
+        r = int(bad[0])
+        ep = int(episode[r])
         kind = "duplicated" if r and episode[r-1] == ep and frame[r] == frame[r-1] else "unsorted or missing"
         raise DatasetError(f"{root}: episode {ep} has {kind} frames (row {r}: frame_index {frame[r]})")
     return starts, lengths

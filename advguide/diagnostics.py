@@ -43,7 +43,8 @@ def takeover_events(table: pd.DataFrame) -> pd.DataFrame:
         if c not in table.columns: raise ValueError(f"table: missing column {c!r}")
     ep, h = table.episode.to_numpy(), table.human.to_numpy(bool)
     new = np.r_[True, (ep[1:] != ep[:-1]) | (h[1:] != h[:-1])]
-    start = np.flatnonzero(new); length = np.diff(np.r_[start, len(ep)])
+    start = np.flatnonzero(new)
+    length = np.diff(np.r_[start, len(ep)])
     same_prev = np.r_[False, ep[start[1:]] == ep[start[:-1]]]
     prev_len = np.where(same_prev, np.r_[0, length[:-1]], 0)
     ev = h[start] & (table.source.to_numpy()[start] != "demo")
@@ -67,7 +68,8 @@ def r_int(adv,  # advantage per chunk-table row
     "R_int: fraction of takeover events whose takeover window has the higher mean advantage."
     a = _adv(adv, len(table))
     ev = takeover_events(table)
-    skipped = int((ev.w == 0).sum()); ev = ev[ev.w > 0].reset_index(drop=True)
+    skipped = int((ev.w == 0).sum())
+    ev = ev[ev.w > 0].reset_index(drop=True)
     if ev.empty: raise ValueError(f"r_int: no takeover event with a preceding policy chunk ({skipped} skipped)")
     r, w = ev.row.to_numpy(), ev.w.to_numpy()
     ev["policy_start"] = r - w
@@ -80,7 +82,8 @@ def r_int(adv,  # advantage per chunk-table row
 def segment_windows(segments: pd.DataFrame, n_windows: int = 6) -> tuple[np.ndarray, np.ndarray]:
     "Rows of the `n_windows` evenly spaced chunks of each segment: (rows S x n_windows, valid mask)."
     lo, hi = segments.row_start.to_numpy(np.int64), segments.row_end.to_numpy(np.int64)
-    L = hi - lo + 1; k = np.minimum(n_windows, L)
+    L = hi - lo + 1
+    k = np.minimum(n_windows, L)
     j = np.arange(n_windows)[None, :]
     off = np.rint(j * (L - 1)[:, None] / np.maximum(k - 1, 1)[:, None]).astype(np.int64)
     valid = j < k[:, None]
@@ -102,8 +105,10 @@ def _nearest(q: np.ndarray, c: np.ndarray, q_ep: np.ndarray, c_ep: np.ndarray, b
         qb = q[b:b + block]
         d2 = np.maximum((qb * qb).sum(1)[:, None] + c2[None, :] - 2 * qb @ c.T, 0)
         d2[q_ep[b:b + block, None] == c_ep[None, :]] = np.inf
-        j = d2.argmin(1); dj = d2[np.arange(len(qb)), j]
-        ok = np.isfinite(dj); idx[b:b + block][ok], dist[b:b + block][ok] = j[ok], np.sqrt(dj[ok])
+        j = d2.argmin(1)
+        dj = d2[np.arange(len(qb)), j]
+        ok = np.isfinite(dj)
+        idx[b:b + block][ok], dist[b:b + block][ok] = j[ok], np.sqrt(dj[ok])
     return idx, dist
 
 # %% ../nbs/06_diagnostics.ipynb #6779396e
@@ -145,7 +150,8 @@ def r_prog(adv,  # advantage per chunk-table row
     pt, per = _match(seg, emb, segment_means(a, seg, n_windows))
     if pt.empty: raise ValueError("r_prog: no stalled segment has an advancing match from another trajectory")
     thr = float(np.percentile(pt.dist, pct))
-    dropped = int((pt.dist > thr).sum()); pt = pt[pt.dist <= thr].reset_index(drop=True)
+    dropped = int((pt.dist > thr).sum())
+    pt = pt[pt.dist <= thr].reset_index(drop=True)
     pt["score"] = _score(pt.advancing_adv.to_numpy(), pt.stalled_adv.to_numpy())
     by = pt.groupby("subtask").score.agg(["mean", "size"])
     per = per.merge(by.rename(columns={"mean": "value", "size": "pairs"}), left_on="subtask", right_index=True, how="left")
@@ -179,9 +185,11 @@ def eta_squared(z,  # calibrated advantages, one per row
     "η² of `z` across sub-tasks: between-sub-task sum of squares over total sum of squares."
     zz, g, n_unknown = _groups(z, subtask)
     if n_unknown: warnings.warn(f"eta_squared: left out {n_unknown} of {len(zz)} rows with unknown sub-task (-1)")
-    cnt = np.bincount(g).astype(np.float64); cnt[0] = 0
+    cnt = np.bincount(g).astype(np.float64)
+    cnt[0] = 0
     if cnt.sum() == 0: raise ValueError("eta_squared: no row has a known sub-task")
-    sums = np.bincount(g, weights=zz); sums[0] = 0
+    sums = np.bincount(g, weights=zz)
+    sums[0] = 0
     mean = sums.sum() / cnt.sum()
     dev = (zz - mean) ** 2
     ss_total = np.bincount(g, weights=dev)[1:].sum() if n_unknown else dev.sum()

@@ -12,7 +12,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
-from .data import atomic_path
+from .core import atomic_path
 
 # %% auto #0
 __all__ = ['PRECISIONS', 'LITE0_BLOCKS', 'PixelEncoder', 'compute_device', 'precision_tag', 'EfficientNetLite0Encoder',
@@ -46,7 +46,8 @@ def precision_tag(dtype: torch.dtype) -> str:
 def _same_pad(x, k: int, s: int):
     "TensorFlow 'same' padding for a k x k convolution with stride s."
     import torch.nn.functional as F
-    ph = max((-(-x.shape[-2] // s) - 1) * s + k - x.shape[-2], 0); pw = max((-(-x.shape[-1] // s) - 1) * s + k - x.shape[-1], 0)
+    ph = max((-(-x.shape[-2] // s) - 1) * s + k - x.shape[-2], 0)
+    pw = max((-(-x.shape[-1] // s) - 1) * s + k - x.shape[-1], 0)
     return F.pad(x, (pw // 2, pw - pw // 2, ph // 2, ph - ph // 2))
 
 LITE0_BLOCKS = [(1, 3, 1, 32, 16)] + [(6, 3, 2, 16, 24), (6, 3, 1, 24, 24)] + [(6, 5, 2, 24, 40), (6, 5, 1, 40, 40)] + \
@@ -59,7 +60,9 @@ def _lite0():
     import torch.nn as nn
     class Block(nn.Module):
         def __init__(self, e, k, s, i, o):
-            super().__init__(); m = i * e; self.k, self.s, self.res = k, s, s == 1 and i == o
+            super().__init__()
+            m = i * e
+            self.k, self.s, self.res = k, s, s == 1 and i == o
             if e != 1: self._expand_conv, self._bn0 = nn.Conv2d(i, m, 1, bias=False), nn.BatchNorm2d(m, eps=1e-3)
             self._depthwise_conv, self._bn1 = nn.Conv2d(m, m, k, s, groups=m, bias=False), nn.BatchNorm2d(m, eps=1e-3)
             self._project_conv, self._bn2 = nn.Conv2d(m, o, 1, bias=False), nn.BatchNorm2d(o, eps=1e-3)
@@ -96,7 +99,8 @@ class EfficientNetLite0Encoder:
 
     @torch.no_grad()
     def encode(self, images: np.ndarray) -> np.ndarray:
-        mean = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1); std = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+        mean = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
+        std = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
         out, dt = [], next(self.net.parameters()).dtype
         for b in range(0, len(images), self.batch_size):
             x = torch.as_tensor(np.asarray(images[b:b + self.batch_size])).permute(0, 3, 1, 2).float() / 255
@@ -243,7 +247,8 @@ def policy_fingerprint(policy,  # a lerobot policy (its `config` is a dataclass)
     for m in modules:
         for name, p in m.named_parameters():
             x = p.detach().flatten()
-            h.update(f"{name}{tuple(p.shape)}".encode()); h.update(x[:: max(1, x.numel() // 64)][:64].float().cpu().numpy().tobytes())
+            h.update(f"{name}{tuple(p.shape)}".encode())
+            h.update(x[:: max(1, x.numel() // 64)][:64].float().cpu().numpy().tobytes())
     return h.hexdigest()[:12]
 
 # %% ../nbs/02_embed.ipynb #16782d84

@@ -73,13 +73,17 @@ def set_style(context: str = "paper",  # seaborn context: "paper", "notebook", "
 def _atomic(path: Path, write) -> Path:
     "Call `write(tmp)` on a temporary file next to `path`, then move it into place (removed on failure)."
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"); os.close(fd)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
     try:
         write(tmp)
-        mask = os.umask(0); os.umask(mask)                   # mkstemp's file is private: give it the usual permissions
-        os.chmod(tmp, 0o666 & ~mask); os.replace(tmp, path)
+        mask = os.umask(0)
+        os.umask(mask)                   # mkstemp's file is private: give it the usual permissions
+        os.chmod(tmp, 0o666 & ~mask)
+        os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True); raise
+        Path(tmp).unlink(missing_ok=True)
+        raise
     return path
 
 def _check_name(name: str) -> str:
@@ -146,7 +150,9 @@ def _header(df: pd.DataFrame) -> list[str]:
     spans = [(g, sum(1 for _ in run)) for g, run in itertools.groupby(groups)]
     top, rules, at = [""], [], 2
     for g, n in spans:
-        top.append(rf"\multicolumn{{{n}}}{{c}}{{{_tex(g)}}}"); rules.append(rf"\cmidrule(lr){{{at}-{at + n - 1}}}"); at += n
+        top.append(rf"\multicolumn{{{n}}}{{c}}{{{_tex(g)}}}")
+        rules.append(rf"\cmidrule(lr){{{at}-{at + n - 1}}}")
+        at += n
     return [" & ".join(top) + r" \\", " ".join(rules), " & ".join([first, *map(_tex, cols)]) + r" \\"]
 
 # %% ../nbs/11_figures.ipynb #ce005386
@@ -252,7 +258,8 @@ def table2(df: pd.DataFrame,  # η²: wide (calibration + one column per task [+
         r = (v["Mean"].astype(float) - mean).abs().idxmax()
         raise ValueError(f"table2: Mean of {r!r} is {v.loc[r, 'Mean']}, the mean of its task columns {mean[r]:.4f}")
     out = v[tasks].astype(float).assign(Mean=v["Mean"].astype(float) if "Mean" in v.columns else mean)
-    out.index.name = "Calibration"; out.columns.name = None
+    out.index.name = "Calibration"
+    out.columns.name = None
     return Table(out, "min", digits=3)
 
 # %% ../nbs/11_figures.ipynb #d5fdeaed
@@ -276,8 +283,10 @@ def table3(cells: pd.DataFrame,  # tidy: condition, metric, task (incl. "Mean"),
     cell = lambda f: d.pivot(index="condition", columns=["group", "task"], values=f).reindex(index=rows, columns=cols).astype(float)
     v = cell("mean")
     if v.isna().any().any():
-        i, j = np.argwhere(v.isna().to_numpy())[0]; raise ValueError(f"table3: no cell for condition {rows[i]!r}, {cols[j]}")
-    v.index.name = "Condition"; lo, hi = cell("low"), cell("high")
+        i, j = np.argwhere(v.isna().to_numpy())[0]
+        raise ValueError(f"table3: no cell for condition {rows[i]!r}, {cols[j]}")
+    v.index.name = "Condition"
+    lo, hi = cell("low"), cell("high")
     lo.index.name = hi.index.name = "Condition"
     return Table(v, "max", lo, hi, digits=2, wide=True)
 
@@ -331,7 +340,9 @@ def _rq1_panel(ax, d: pd.DataFrame, names: list, band=None):
         x = r.high if np.isfinite(r.high) else r.value
         ax.annotate(f"{r.value:.3f}", (max(x, r.value), k), xytext=(7, 0), textcoords="offset points", va="center", fontsize=7,
                     fontweight="bold" if best else "normal")
-    ax.set_xlim(0, 1.22); ax.set_xticks([0, 0.25, 0.5, 0.75, 1.0]); ax.set_ylim(len(names) - 0.5, -0.5)
+    ax.set_xlim(0, 1.22)
+    ax.set_xticks([0, 0.25, 0.5, 0.75, 1.0])
+    ax.set_ylim(len(names) - 0.5, -0.5)
 
 # %% ../nbs/11_figures.ipynb #35f3cb85
 def plot_rq1(df: pd.DataFrame,  # tidy: task, critic, advantage, diagnostic, value, low, high
@@ -408,7 +419,8 @@ def sample_strips(pairs: list,  # dicts: kind ("intervention" or "progress"), ti
     fig, axes = plt.subplots(n, 4, figsize=(4 * strip_width, n * (strip_width * aspect + 0.3) + 0.7), squeeze=False)
     for col, (kind, c) in enumerate([(k, c) for k in kinds for c in ("red", "green")]):
         for row in range(n):
-            ax = axes[row, col]; ax.axis("off")
+            ax = axes[row, col]
+            ax.axis("off")
             if row >= len(by[kind]): continue
             p = by[kind][row]
             ax.imshow(strip(p[c], RED if c == "red" else GREEN), interpolation="nearest")
@@ -457,7 +469,9 @@ def _ablation_panel(ax, c: pd.DataFrame, pts: pd.DataFrame, conds: list, kinds: 
     cal = [i for i, k in enumerate(conds) if kinds[k] == "calibration"]
     if cal and cal[0] > 0: ax.axvline(cal[0] - 0.5, ls="--", lw=0.9, color="0.35", zorder=1)
     short = [k.replace("Weight · ", "") if k != "Weight" else "Weight (ref.)" for k in conds]
-    ax.set_xticks(x, short, rotation=40, ha="right"); ax.set_xlim(-0.6, len(conds) - 0.4); ax.set_ylim(0, 1.08)
+    ax.set_xticks(x, short, rotation=40, ha="right")
+    ax.set_xlim(-0.6, len(conds) - 0.4)
+    ax.set_ylim(0, 1.08)
 
 # %% ../nbs/11_figures.ipynb #6bd6d5d6
 def plot_ablation(cells: pd.DataFrame,  # tidy trial outcomes: condition, metric (progress, success), task (incl. Mean), mean, low, high
@@ -483,7 +497,8 @@ def plot_ablation(cells: pd.DataFrame,  # tidy trial outcomes: condition, metric
         ax.set_title("Mean over tasks" if t == "Mean" else t)
     axes[0, 0].set_ylabel("rate / diagnostic (higher is better)")
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    handles.append(matplotlib.lines.Line2D([], [], ls="--", color="0.35", lw=0.9)); labels.append("construction | calibration")
+    handles.append(matplotlib.lines.Line2D([], [], ls="--", color="0.35", lw=0.9))
+    labels.append("construction | calibration")
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False, bbox_to_anchor=(0.5, -0.01), fontsize=7)
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     return fig

@@ -9,7 +9,7 @@ from dataclasses import dataclass, asdict
 from pathlib import Path
 import numpy as np
 import pandas as pd
-from .data import atomic_path
+from .core import atomic_path
 
 # %% auto #0
 __all__ = ['SEGMENT_COLUMNS', 'SCHEMA', 'log', 'Segment', 'label_status', 'segments_frame', 'segments_from_stages',
@@ -64,7 +64,8 @@ def segments_from_stages(table: pd.DataFrame, col: str = "subtask") -> pd.DataFr
     ep, lab = table.episode.to_numpy(), table[col].to_numpy()
     if (lab < 0).any(): raise ValueError(f"{col}: unknown (-1) labels at {int((lab < 0).sum())} chunks; stage segmentation needs every chunk labelled")
     new = np.r_[True, (ep[1:] != ep[:-1]) | (lab[1:] != lab[:-1])]
-    starts = np.flatnonzero(new); ends = np.r_[starts[1:] - 1, len(ep) - 1]
+    starts = np.flatnonzero(new)
+    ends = np.r_[starts[1:] - 1, len(ep) - 1]
     seg = pd.DataFrame({"episode": ep[starts], "subtask": lab[starts], "start": table.t.to_numpy()[starts], "end": table.t.to_numpy()[ends]})
     last = np.r_[seg.episode.to_numpy()[1:] != seg.episode.to_numpy()[:-1], True]
     ok = table.success.to_numpy()[starts]
@@ -142,7 +143,8 @@ class EpisodeInput:
 
 def _png_url(img: np.ndarray) -> str:
     from PIL import Image
-    buf = io.BytesIO(); Image.fromarray(np.asarray(img, np.uint8)).save(buf, format="PNG")
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(img, np.uint8)).save(buf, format="PNG")
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
 def build_messages(ep: EpisodeInput, task: str, subtasks: list[str]) -> list[dict]:
@@ -221,7 +223,9 @@ def segment_episode(self, ep: EpisodeInput) -> list[Segment] | Failure:
         segs, err = None, ""
         for attempt in range(self.cfg.max_attempts):
             if attempt: time.sleep(self.cfg.backoff * 2 ** (attempt - 1))
-            try: segs = parse_reply(self._complete(messages), ep.n_chunks, len(self.subtasks)); break
+            try:
+                segs = parse_reply(self._complete(messages), ep.n_chunks, len(self.subtasks))
+                break
             except ReplyError as e: err = f"invalid reply: {e}"
             except ValueError: raise                           # configuration errors (no key, ...) stop the run
             except Exception as e: err = f"{type(e).__name__}: {getattr(e, 'status_code', '') or ''} {str(e)[:200]}".strip()
@@ -246,7 +250,8 @@ VLMSegmenter.segment_episode, VLMSegmenter.segment = segment_episode, segment
 class LocalVLMSegmenter(VLMSegmenter):
     "VLM segmentation with a local transformers image-text-to-text model (e.g. SmolVLM2) loaded from `path`."
     def __init__(self, task: str, subtasks: list[str], path: str, config: VLMConfig | None = None, max_new_tokens: int = 512, device: str | None = None):
-        cfg = config or VLMConfig(); cfg.model = cfg.model or str(path)
+        cfg = config or VLMConfig()
+        cfg.model = cfg.model or str(path)
         super().__init__(task, subtasks, cfg)
         self.path, self.max_new_tokens, self.device, self._model = str(path), max_new_tokens, device, None
 
@@ -271,7 +276,8 @@ def _to_template(messages: list[dict]):
             if c["type"] == "text": parts.append({"type": "text", "text": c["text"]})
             else:
                 raw = base64.b64decode(c["image_url"]["url"].split(",", 1)[1])
-                images.append(Image.open(io.BytesIO(raw)).convert("RGB")); parts.append({"type": "image"})
+                images.append(Image.open(io.BytesIO(raw)).convert("RGB"))
+                parts.append({"type": "image"})
         out.append({"role": m["role"], "content": parts})
     return out, images
 

@@ -18,7 +18,8 @@ from dm_control.rl import control
 from gym_aloha.constants import ASSETS_DIR, DT
 from gym_aloha.tasks.sim_end_effector import TransferCubeEndEffectorTask, InsertionEndEffectorTask
 from gym_aloha.utils import sample_box_pose, sample_insertion_pose
-from .data import SOURCES, atomic_dir, load_chunks
+from .core import atomic_dir
+from .data import SOURCES, load_chunks
 from .trials import CONDITIONS, load_trials
 
 # %% auto #0
@@ -53,7 +54,8 @@ def check_task(task: str) -> str:
 # %% ../nbs/12_sim.ipynb #6c754550
 def qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     "Hamilton product a ⊗ b."
-    w1, x1, y1, z1 = a; w2, x2, y2, z2 = b
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
     return np.array([w1*w2 - x1*x2 - y1*y2 - z1*z2, w1*x2 + x1*w2 + y1*z2 - z1*y2,
                      w1*y2 - x1*z2 + y1*w2 + z1*x2, w1*z2 + x1*y2 - y1*x2 + z1*w2])
 
@@ -96,7 +98,8 @@ def ee_pose(physics, arm: int) -> tuple[np.ndarray, np.ndarray]:
     "Actual pose (position, quaternion) of `arm`'s gripper (0 left, 1 right) in the convention of its mocap target."
     pg, qg = physics.named.data.xpos[_GRIPPERS[arm]], physics.named.data.xquat[_GRIPPERS[arm]]
     prel, qrel = physics.model.eq_data[arm, 3:6], physics.model.eq_data[arm, 6:10]   # weld: gripper = target ⊕ relpose
-    qm = qmul(qg, qconj(qrel)); qm = qm / np.linalg.norm(qm)
+    qm = qmul(qg, qconj(qrel))
+    qm = qm / np.linalg.norm(qm)
     return pg - qrot(qm, prel), qm
 
 # %% ../nbs/12_sim.ipynb #f80a6d48
@@ -122,8 +125,11 @@ class _Insertion(_Quiet, InsertionEndEffectorTask):
 def _physics(task: str):
     "The MuJoCo model of `task`, with the stiff weld and cheap rendering described above."
     p = mujoco.Physics.from_xml_path(str(ASSETS_DIR / _XML[task]))
-    p.model.eq_solimp[:, :3] = (0.95, 0.99, 0.001); p.model.eq_solref[:] = (0.01, 1.0)
-    p.model.vis.quality.shadowsize = 0; p.model.vis.quality.offsamples = 0; p.model.light_castshadow[:] = 0
+    p.model.eq_solimp[:, :3] = (0.95, 0.99, 0.001)
+    p.model.eq_solref[:] = (0.01, 1.0)
+    p.model.vis.quality.shadowsize = 0
+    p.model.vis.quality.offsamples = 0
+    p.model.light_castshadow[:] = 0
     return p
 
 # %% ../nbs/12_sim.ipynb #966eb59b
@@ -136,7 +142,8 @@ class AlohaEE(gym.Env):
                  max_steps: int | None = None,  # steps before `truncated`; default `MAX_STEPS[task]`
                  seed: int = 0,  # initial-condition seed used when `reset` gets none
                 ):
-        self.task = check_task(task); self.cameras, self.image_size = tuple(cameras), tuple(image_size)
+        self.task = check_task(task)
+        self.cameras, self.image_size = tuple(cameras), tuple(image_size)
         self.max_steps, self.default_seed = max_steps or MAX_STEPS[task], seed
         self.physics = _physics(task)
         self._env = control.Environment(self.physics, _Transfer() if task == "transfer" else _Insertion(), float("inf"),
@@ -185,7 +192,8 @@ def _limit(self, action: np.ndarray) -> np.ndarray:
     a, d = np.array(action, dtype=np.float64), self.physics.data
     for arm, o in ((0, 0), (1, 8)):
         step = a[o:o + 3] - d.mocap_pos[arm]
-        n = np.linalg.norm(step); cap = MAX_SPEED * DT
+        n = np.linalg.norm(step)
+        cap = MAX_SPEED * DT
         if n > cap: a[o:o + 3] = d.mocap_pos[arm] + step * cap / n
         a[o + 3:o + 7] = qtoward(np.array(d.mocap_quat[arm]), a[o + 3:o + 7], MAX_TURN * DT)
     return a
@@ -193,7 +201,8 @@ def _limit(self, action: np.ndarray) -> np.ndarray:
 def _step(self, action):
     "Apply `action` (validated, rate-limited) for one control step; returns (obs, staged reward, terminated, truncated, info)."
     ts = self._env.step(self.limit(check_action(action)))
-    self.t += 1; self.stage = int(ts.reward)
+    self.t += 1
+    self.stage = int(ts.reward)
     return self.observe(), float(self.stage), self.stage == self.n_subtasks, self.t >= self.max_steps, {"stage": self.stage}
 AlohaEE.limit, AlohaEE.step = _limit, _step
 
@@ -303,7 +312,8 @@ class _Arm:
     def __init__(self, pos, quat, grip): self.pos, self.quat, self.grip = np.array(pos, float), np.array(quat, float), float(grip)
     def move(self, pos, quat, grip, step, turn, grip_rate):
         "Move the command toward (pos, quat, grip) by at most (step m, turn rad, grip_rate)."
-        d = pos - self.pos; n = np.linalg.norm(d)
+        d = pos - self.pos
+        n = np.linalg.norm(d)
         self.pos = self.pos + (d if n <= step else d * step / n)
         self.quat = qtoward(self.quat, quat, turn)
         self.grip = float(np.clip(self.grip + np.clip(grip - self.grip, -grip_rate, grip_rate), 0, 1))
@@ -397,13 +407,17 @@ def _plan_transfer(self, obs) -> list:
     if ph != "release" and not self._holding(obs)[1]:
         self.count["drop"] = self.count.get("drop", 0) + 1
         if self.count["drop"] > 5:
-            self.count["drop"] = 0; self._set(1, "reach"); self._set(0, "reach")
+            self.count["drop"] = 0
+            self._set(1, "reach")
+            self._set(0, "reach")
             return [wait_l, (R.pos + [0, 0, 0.03], R.quat, 1.0, 1.0)]
     else: self.count["drop"] = 0
     hold_r = (R.pos.copy(), PICK_R, 0.0, 1.0)
     if ph == "lift":
         tgt = meet + self._jit((1, "meet"))
-        if self._reached(1, tgt, PICK_R, ee, 0.01): self._set(1, "handover"); self._set(0, "pregrasp")
+        if self._reached(1, tgt, PICK_R, ee, 0.01):
+            self._set(1, "handover")
+            self._set(0, "pregrasp")
         return [wait_l, (tgt, PICK_R, 0.0, 1.0)]
     if ph == "handover":
         if self.phase[0] == "pregrasp":
@@ -437,7 +451,8 @@ def _insert_right(self, obs) -> tuple:
     a_s, a_p = _axis_x(o[10:14]), _axis_x(o[3:7])
     if np.dot(a_s, a_p) < 0: a_p = -a_p
     if a_s[0] < 0: a_s = -a_s                                   # the peg comes in from the right (+x)
-    off = peg - sock; lateral = off - np.dot(off, a_s) * a_s
+    off = peg - sock
+    lateral = off - np.dot(off, a_s) * a_s
     d = 0.16 if np.linalg.norm(lateral) > 0.004 and self.count[1] < 150 else 0.085
     quat = qmul(_quat_between(a_p, a_s), R.quat)
     return R.pos + (sock + a_s * d - peg), quat / np.linalg.norm(quat), 0.0, 0.5
@@ -452,7 +467,8 @@ def _plan_insertion(self, obs) -> list:
         if self.phase[i] in ("lift", "wait", "insert") and not holding[i]:
             self.count[("drop", i)] = self.count.get(("drop", i), 0) + 1
             if self.count[("drop", i)] > 5:
-                self.count[("drop", i)] = 0; self._set(i, "reach")
+                self.count[("drop", i)] = 0
+                self._set(i, "reach")
                 if self.phase[1 - i] == "insert": self._set(1 - i, "wait")
         else: self.count[("drop", i)] = 0
         if self.phase[i] in ("reach", "descend", "grasp"):
@@ -462,7 +478,9 @@ def _plan_insertion(self, obs) -> list:
             if self.phase[i] == "lift" and self._reached(i, tgt, pick, ee, 0.01): self._set(i, "wait")
             out[i] = (tgt, pick, 0.0, 1.0)
     if self.phase[0] in ("wait", "insert") and self.phase[1] in ("wait", "insert"):
-        if self.phase[1] == "wait": self._set(0, "insert"); self._set(1, "insert")
+        if self.phase[1] == "wait":
+            self._set(0, "insert")
+            self._set(1, "insert")
         out = [(meet + [-0.05, 0, 0] + self._jit((0, "hold")), PICK_L, 0.0, 0.5), self._insert_right(obs)]
     return out
 Expert._insert_right, Expert._plan_insertion = _insert_right, _plan_insertion
@@ -491,7 +509,8 @@ class RandomPolicy:
     def __init__(self, hold: int = 25,  # steps each random target is held
                  seed: int = 0,  # seed of every random choice
                 ):
-        self.hold, self.seed = hold, seed; self.reset(seed)
+        self.hold, self.seed = hold, seed
+        self.reset(seed)
     def reset(self, seed: int | None = None):
         "Restart the random stream."
         self.rng, self.t = np.random.default_rng(self.seed if seed is None else seed), 0
@@ -518,7 +537,8 @@ class Operator:
 
     def reset(self, seed: int | None = None):
         "Start an episode: the policy in control."
-        self.expert.reset(seed); self.active, self.since, self.best, self.takeovers = False, 0, 0, 0
+        self.expert.reset(seed)
+        self.active, self.since, self.best, self.takeovers = False, 0, 0, 0
 
     def update(self, t: int, completed: int, status: str) -> bool:
         "Given frame `t`, sub-tasks completed and the object status, decide who acts now; True: the operator."
@@ -593,11 +613,18 @@ def rollout(env: AlohaEE,  # the env (its task, cameras and image size are used)
                 completed=prog.completed, intervention=human or source == "demo", reward=0.0)
         try: obs, r, *_ = env.step(a)
         except control.PhysicsError:                                      # unstable contact: the episode cannot go on
-            rec.d["reward"][-1] = float(prog.completed); prog.failure = prog.failure or "unstable"; termination = "failure"; break
+            rec.d["reward"][-1] = float(prog.completed)
+            prog.failure = prog.failure or "unstable"
+            termination = "failure"
+            break
         rec.d["reward"][-1] = r
         prog.update(int(r), obs["objects"])
-        if prog.done: termination = "success"; break
-        if prog.failure: termination = "failure"; break
+        if prog.done:
+            termination = "success"
+            break
+        if prog.failure:
+            termination = "failure"
+            break
     ep = rec.arrays(env.n_subtasks)
     ep.update(success=prog.done, termination=termination, failure=prog.failure, completed_final=prog.completed,
               n_subtasks=env.n_subtasks, task=env.task, seed=seed, source=source, n_frames=len(ep["action"]),
@@ -703,7 +730,8 @@ def run_trials(policy,  # obs -> action chunk (H, 16); optional `reset(seed)`
                **kw,  # more `rollout` arguments (execute, image_every, max_steps, privileged)
               ) -> pd.DataFrame:
     "Closed-loop trials of `policy` on `task`, one per initial condition, as `load_trials` records."
-    check_task(task); sched = _schedule(schedule)
+    check_task(task)
+    sched = _schedule(schedule)
     env, rows = make_env(task), []
     for i, r in sched.iterrows():
         ep = rollout(env, policy, seed=int(r.init_id), operator=operator, **kw)

@@ -12,7 +12,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
-from .data import atomic_path, atomic_dir, read_frames
+from .core import atomic_path, atomic_dir
+from .data import read_frames
 from .embed import PixelEncoder, ChunkFeatures, chunk_features, chunk_frames
 from .critic import CriticConfig, train_critic, critic_outputs
 from .advantage import nstep_td, q_minus_v
@@ -86,8 +87,11 @@ def _made_file(path: Path) -> Path: return Path(path).parent / (Path(path).name 
 def cached(path: Path, make, log=print):
     "Return `path`, making it with `make(tmp_path)` first (atomically) when it does not exist; the making time goes to a sidecar."
     path = Path(path)
-    if path.exists(): log(f"  cached  {path}"); return path
-    t0 = time.time(); path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        log(f"  cached  {path}")
+        return path
+    t0 = time.time()
+    path.parent.mkdir(parents=True, exist_ok=True)
     with (atomic_path if path.suffix else atomic_dir)(path) as tmp: make(Path(tmp))              # no suffix: a folder
     dt = time.time() - t0
     with atomic_path(_made_file(path)) as tmp: tmp.write_text(json.dumps({"seconds": dt, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}))
@@ -133,7 +137,8 @@ class BlobEncoder:
         feats = [self.pixels.encode(images)]
         rows, cols = np.meshgrid(np.linspace(0, 1, x.shape[1]), np.linspace(0, 1, x.shape[2]), indexing="ij")
         for m in ((r > 0.5) & (g < 0.3) & (b < 0.3), (b > 0.5) & (r < 0.3) & (g < 0.4)):
-            area = m.sum((1, 2)); w = m / np.maximum(area, 1)[:, None, None]
+            area = m.sum((1, 2))
+            w = m / np.maximum(area, 1)[:, None, None]
             feats.append(np.stack([(w * rows).sum((1, 2)), (w * cols).sum((1, 2)), area / m[0].size * 100], 1))
         return np.concatenate(feats, 1).astype(np.float32)
 
@@ -190,9 +195,11 @@ def frame_samples(roots: list, table: pd.DataFrame, encoder, horizon: int = 50,
         img = encoder.encode(chunk_frames(root, fr["index"][sel], _camera(root)))
         last = pd.Series(np.arange(len(fr["index"]))).groupby(fr["episode_index"]).transform("max").to_numpy()
         steps = sel[:, None] + np.arange(horizon)
-        mask.append(steps <= last[sel][:, None]); act.append(vec["action"][np.minimum(steps, last[sel][:, None])])
+        mask.append(steps <= last[sel][:, None])
+        act.append(vec["action"][np.minimum(steps, last[sel][:, None])])
         obs.append(np.concatenate([img, vec["observation.state"][sel], vec["observation.ee_pose"][sel]], 1))
-        human.append(fr["intervention"][sel].astype(bool)); src.append(np.asarray(sim.SOURCES)[fr["source"][sel].astype(int)])
+        human.append(fr["intervention"][sel].astype(bool))
+        src.append(np.asarray(sim.SOURCES)[fr["source"][sel].astype(int)])
         rows.append([key[(d, e, f // chunk)] for e, f in zip(fr["episode_index"][sel], fr["frame_index"][sel])])
     cat = np.concatenate
     return ActorData(cat(obs), cat(act), cat(mask), human=cat(human), source=cat(src)), cat(rows).astype(np.int64)
@@ -208,7 +215,8 @@ class ActorPolicy:
     def reset(self, seed: int | None = None): self.gen = torch.Generator().manual_seed(int(seed or 0))
 
     def __call__(self, obs: dict) -> np.ndarray:
-        threads = torch.get_num_threads(); torch.set_num_threads(1)                 # one small batch: threads only cost here
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)                 # one small batch: threads only cost here
         try:
             img = self.encoder.encode(obs["images"][self.camera][None])
             o = torch.as_tensor(np.concatenate([img[0], obs["qpos"], obs["ee"]]), dtype=torch.float32)[None]
@@ -266,7 +274,8 @@ def gt_auc(adv, labels: np.ndarray, episode: np.ndarray, n_boot: int = 2000, see
         x, y = a[idx][lab[idx] == 1], a[idx][lab[idx] == -1]
         if len(x) == 0 or len(y) == 0: return np.nan
         return ((x[:, None] > y[None]).mean() + 0.5 * (x[:, None] == y[None]).mean())
-    eps = np.unique(ep); by = {e: np.flatnonzero(ep == e) for e in eps}
+    eps = np.unique(ep)
+    by = {e: np.flatnonzero(ep == e) for e in eps}
     rng = np.random.default_rng(seed)
     boots = np.array([auc(np.concatenate([by[e] for e in rng.choice(eps, len(eps))])) for _ in range(n_boot)])
     lo, hi = np.nanpercentile(boots, [2.5, 97.5])
@@ -399,7 +408,8 @@ def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, ad
 def _trial_block(args) -> pd.DataFrame:
     "Trials of one actor on a block of seeds (a worker process)."
     task, cond, path, block, cfg = args
-    threads = torch.get_num_threads(); torch.set_num_threads(1)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     try:
         pol = ActorPolicy(load_actor(Path(path)), BlobEncoder(cfg["pixels"]))
         return sim.run_trials(pol, task, block, condition=cond, conditions=STUDY_CONDITIONS, image_every=cfg["image_every"], execute=cfg["execute"])
@@ -419,7 +429,8 @@ def stage_trials(task: str, cfg: StudyConfig, work: Path, actors: dict, log=prin
                     import multiprocessing as mp
                     pool = mp.get_context("spawn").Pool(len(jobs))                  # started once, for every condition left to run
                 parts = pool.map(_trial_block, jobs) if len(jobs) > 1 else [_trial_block(jobs[0])]
-                df = pd.concat(parts, ignore_index=True); df["trial"] = np.arange(1, len(df) + 1)
+                df = pd.concat(parts, ignore_index=True)
+                df["trial"] = np.arange(1, len(df) + 1)
                 df.to_csv(p, index=False)
             out.append(pd.read_csv(cached(folder / f"{_slug(cond)}.csv", make, log)))
     finally:
@@ -446,15 +457,25 @@ def _timing(task: str, stage: str, t0: float, made=None) -> dict:
 def run_task(task: str, cfg: StudyConfig, work_dir, log=print) -> dict:
     "Every stage of one task (cached under `work_dir/task`); returns its output frames."
     w, times = Path(work_dir) / task, []
-    t0 = time.time(); log(f"[{task}] data"); roots, sft = stage_data(task, cfg, w, log)
+    t0 = time.time()
+    log(f"[{task}] data")
+    roots, sft = stage_data(task, cfg, w, log)
     times.append(_timing(task, "data", t0, [*roots, stage_path(w, cfg, "sft", ".pt")]))
-    t0 = time.time(); log(f"[{task}] critics"); table, feats, outs, adv = stage_critics(task, cfg, w, roots, sft, log)
+    t0 = time.time()
+    log(f"[{task}] critics")
+    table, feats, outs, adv = stage_critics(task, cfg, w, roots, sft, log)
     times.append(_timing(task, "critics", t0, sorted(stage_path(w, cfg, "critics").glob("*.parquet"))))
-    t0 = time.time(); vlm = vlm_segments(task, cfg, w, roots, table, log)
-    rq1, eta = diagnose(task, table, feats, adv, outs, cfg, vlm[0] if vlm else None); times.append(_timing(task, "diagnostics", t0))
-    t0 = time.time(); log(f"[{task}] actors"); actors = stage_actors(task, cfg, w, roots, table, adv, outs, sft, log)
+    t0 = time.time()
+    vlm = vlm_segments(task, cfg, w, roots, table, log)
+    rq1, eta = diagnose(task, table, feats, adv, outs, cfg, vlm[0] if vlm else None)
+    times.append(_timing(task, "diagnostics", t0))
+    t0 = time.time()
+    log(f"[{task}] actors")
+    actors = stage_actors(task, cfg, w, roots, table, adv, outs, sft, log)
     times.append(_timing(task, "actors", t0, sorted(stage_path(w, cfg, "actors").glob("*.pt"))))
-    t0 = time.time(); log(f"[{task}] trials"); trials = stage_trials(task, cfg, w, actors, log)
+    t0 = time.time()
+    log(f"[{task}] trials")
+    trials = stage_trials(task, cfg, w, actors, log)
     times.append(_timing(task, "trials", t0, sorted(stage_path(w, cfg, "trials").glob("*.csv"))))
     keep = table[["episode", "t", "source", "human", "subtask", "completed", "success"]].assign(task=task, gt_label=gt_labels(table))
     return {"rq1": rq1, "eta2": eta, "trials": trials, "ablation": ablation_rows(task, rq1, eta),
@@ -466,7 +487,8 @@ def _task_job(args) -> dict:
     "`run_task` in a worker process (one torch thread), logging through a queue."
     task, cfg, work_dir, q = args
     from datasets.utils.logging import disable_progress_bar
-    disable_progress_bar(); torch.set_num_threads(1)
+    disable_progress_bar()
+    torch.set_num_threads(1)
     return run_task(task, cfg, work_dir, log=q.put)
 
 def _run_parallel(cfg: StudyConfig, work_dir, procs: int, log) -> list[dict]:
@@ -529,6 +551,8 @@ def findings(res: dict) -> pd.DataFrame:
         cells = ab[ab.kind.isin(kinds)]
         name = f"ablations: {d} aligned with progress (Kendall τ > 0)"
         try: a = alignment(cells[["condition", "task", d]], abl[abl.condition.isin(cells.condition)], d, "progress", n_boot=500, seed=0)
-        except ValueError as e: rows.append(dict(finding=name, simulation=f"undefined: {e}", holds=False)); continue   # e.g. constant
+        except ValueError as e:
+            rows.append(dict(finding=name, simulation=f"undefined: {e}", holds=False))
+            continue   # e.g. constant
         rows.append(dict(finding=name, simulation=f"τ = {a.tau:.2f} [{a.ci.low:.2f}, {a.ci.high:.2f}]", holds=bool(a.tau > 0)))
     return pd.DataFrame(rows)

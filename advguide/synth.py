@@ -11,7 +11,8 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
-from .data import SOURCES, atomic_dir, load_chunks
+from .core import atomic_dir
+from .data import SOURCES, load_chunks
 
 # %% auto #0
 __all__ = ['CAMERAS', 'SYNTH_EXTRA', 'EXAMPLE_CONFIG', 'SynthConfig', 'waypoints', 'simulate_episode', 'render', 'cameras',
@@ -49,7 +50,8 @@ def waypoints(n: int, rng: np.random.Generator) -> np.ndarray:
 # %% ../nbs/01_synth.ipynb #66b74afd
 def _step_velocity(x, goal, speed, noise, rng):
     "A velocity toward `goal` at `speed` (slowing inside one step of it) plus Gaussian noise."
-    d = goal - x; dist = np.linalg.norm(d)
+    d = goal - x
+    dist = np.linalg.norm(d)
     return d / max(dist, 1e-9) * min(speed, dist * 30) + rng.normal(0, noise, 2)
 
 # %% ../nbs/01_synth.ipynb #e670521f
@@ -66,10 +68,19 @@ def simulate_episode(cfg: SynthConfig, source: str, rng: np.random.Generator) ->
             stall_left, decoy, plan[k] = plan[k][1], np.clip(wp[k] + rng.normal(0, 0.25, 2), 0.02, 0.98), None
         stalled = stall_left != 0
         if source == "takeover" and stalled and stall_since >= cfg.takeover_after * cfg.fps: human, stall_left, stalled = True, 0, False
-        if stalled: v = _step_velocity(x, decoy, cfg.speed, cfg.policy_noise, rng); stall_since += 1; stall_left -= 1
-        else: v = _step_velocity(x, wp[k], cfg.speed, cfg.expert_noise if human else cfg.policy_noise, rng); stall_since = 0
-        rec["pos"].append(x.copy()); rec["grip"].append(g); rec["subtask"].append(k); rec["stalled"].append(stalled)
-        rec["intervention"].append(human and source == "takeover"); rec["progress"].append(k + _leg_frac(x, leg_start, wp[k]))
+        if stalled:
+            v = _step_velocity(x, decoy, cfg.speed, cfg.policy_noise, rng)
+            stall_since += 1
+            stall_left -= 1
+        else:
+            v = _step_velocity(x, wp[k], cfg.speed, cfg.expert_noise if human else cfg.policy_noise, rng)
+            stall_since = 0
+        rec["pos"].append(x.copy())
+        rec["grip"].append(g)
+        rec["subtask"].append(k)
+        rec["stalled"].append(stalled)
+        rec["intervention"].append(human and source == "takeover")
+        rec["progress"].append(k + _leg_frac(x, leg_start, wp[k]))
         x = np.clip(x + v * dt, 0, 1)
         done_k = np.linalg.norm(wp[k] - x) < cfg.radius and not stalled
         rec["action"].append(np.r_[v, 1.0 - g if done_k else g])
@@ -86,7 +97,9 @@ def _stall_plan(cfg, source, rng) -> list:
     "Per sub-task: None, or (fraction of the leg at which a stall starts, its length in frames; -1 = forever)."
     plan = []
     for _ in range(cfg.n_subtasks):
-        if source == "demo" or rng.random() >= cfg.stall_prob: plan.append(None); continue
+        if source == "demo" or rng.random() >= cfg.stall_prob:
+            plan.append(None)
+            continue
         forever = source == "rollout" and rng.random() >= cfg.recover_prob or source == "takeover"
         n = -1 if forever else int(rng.uniform(*cfg.stall_seconds) * cfg.fps)
         plan.append((rng.uniform(0.1, 0.7), n))
@@ -101,7 +114,8 @@ def _leg_frac(x, start, goal) -> float:
 def render(pos: np.ndarray, grip: np.ndarray, subtask: np.ndarray, wp: np.ndarray, size: int = 16,
            center: np.ndarray | None = None, span: float = 1.0) -> np.ndarray:
     "Images (T x size x size x 3, uint8) of the scene for each frame, a window of width `span` around `center`."
-    T = len(pos); center = np.full((T, 2), 0.5) if center is None else center
+    T = len(pos)
+    center = np.full((T, 2), 0.5) if center is None else center
     g = (np.arange(size) + 0.5) / size - 0.5
     gx = center[:, None, None, 0] + span * g[None, None, :]          # T x 1 x size (columns: x)
     gy = center[:, None, None, 1] - span * g[None, :, None]          # T x size x 1 (rows: y, up)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import shutil, tempfile
 from contextlib import contextmanager
 from pathlib import Path
-from .data import atomic_dir
+from .core import atomic_dir
 
 # %% auto #0
 __all__ = ['SMOLVLM_TOKENS', 'SMOLVLM_MM_TOKENS', 'SMOLVLM_CHAT_TEMPLATE', 'TINY_CAMERAS', 'tiny_tokenizer',
@@ -73,11 +73,16 @@ def make_tiny_smolvlm(path,  # folder to write (replaced if it exists)
     "Write a tiny random SmolVLM (model, tokenizer, image processor, chat template) to `path`, atomically."
     import torch
     from transformers import SmolVLMForConditionalGeneration
-    path = Path(path); path.parent.mkdir(parents=True, exist_ok=True)
-    tok = tiny_tokenizer(); proc = tiny_smolvlm_processor(tok)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tok = tiny_tokenizer()
+    proc = tiny_smolvlm_processor(tok)
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed); model = SmolVLMForConditionalGeneration(tiny_smolvlm_config(tok)).eval()
-    with atomic_dir(path) as tmp: model.save_pretrained(tmp); proc.save_pretrained(tmp)
+        torch.manual_seed(seed)
+        model = SmolVLMForConditionalGeneration(tiny_smolvlm_config(tok)).eval()
+    with atomic_dir(path) as tmp:
+        model.save_pretrained(tmp)
+        proc.save_pretrained(tmp)
     return path
 
 # %% ../nbs/02a_tiny.ipynb #27b242c5
@@ -111,7 +116,8 @@ def tiny_smolvla(seed: int = 0,  # seed of the random weights (VLM and expert)
                             num_vlm_layers=0, self_attn_every_n_layers=2, expert_width_multiplier=0.75, resize_imgs_with_padding=(side, side),
                             chunk_size=chunk, n_action_steps=chunk, max_state_dim=max_dim, max_action_dim=max_dim)
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed); return SmolVLAPolicy(cfg)
+            torch.manual_seed(seed)
+            return SmolVLAPolicy(cfg)
     finally:
         if tmp is not None: shutil.rmtree(tmp, ignore_errors=True)
 
@@ -162,7 +168,8 @@ def tiny_pi05(seed: int = 0,  # seed of the random weights
                      action_expert_variant="gemma_300m", image_resolution=(image_size, image_size), tokenizer_max_length=64,
                      chunk_size=chunk, n_action_steps=chunk, max_state_dim=max_dim, max_action_dim=max_dim)
     with tiny_pi05_patch(image_size=image_size, **sizes), torch.random.fork_rng(devices=[]):
-        torch.manual_seed(seed); return mp.PI05Policy(cfg)
+        torch.manual_seed(seed)
+        return mp.PI05Policy(cfg)
 
 # %% ../nbs/02a_tiny.ipynb #e4394847
 def tiny_batch(policy,  # a policy from `tiny_smolvla` / `tiny_pi05` (its config gives the features)

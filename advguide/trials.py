@@ -41,7 +41,8 @@ def _py(v):
 
 def _at(df: pd.DataFrame, bad) -> str:
     "'row i (task .., condition .., trial ..)' for the first True of `bad`."
-    i = int(np.flatnonzero(np.asarray(bad))[0]); r = df.iloc[i]
+    i = int(np.flatnonzero(np.asarray(bad))[0])
+    r = df.iloc[i]
     return f"row {i} (" + ", ".join(f"{c} {_py(r[c])!r}" for c in ("task", "condition", "trial") if c in df.columns) + ")"
 
 def _read(src) -> pd.DataFrame:
@@ -73,7 +74,9 @@ def _with_progress(df: pd.DataFrame) -> pd.DataFrame:
     bad = (n < 1) | (k < 0) | (k > n)
     if bad.any(): raise ValueError(f"progress = completed / n_subtasks out of range [0, 1] at {_at(df, bad)}: {k[bad][0]} / {n[bad][0]}")
     many = pd.Series(n).groupby(df.task.to_numpy()).nunique()
-    if (many > 1).any(): t = many.index[many > 1][0]; raise ValueError(f"n_subtasks: task {t!r} has several values {sorted(set(n[(df.task == t).to_numpy()].tolist()))}")
+    if (many > 1).any():
+        t = many.index[many > 1][0]
+        raise ValueError(f"n_subtasks: task {t!r} has several values {sorted(set(n[(df.task == t).to_numpy()].tolist()))}")
     prog = k / n
     if "progress" in df.columns and not np.allclose(pd.to_numeric(df.progress, errors="coerce"), prog, rtol=0, atol=1e-9):
         bad = ~np.isclose(pd.to_numeric(df.progress, errors="coerce"), prog, rtol=0, atol=1e-9)
@@ -104,9 +107,11 @@ def load_trials(src,  # trial records: a DataFrame or a .csv / .parquet path
         if df[c].isna().any(): raise ValueError(f"{c}: missing value at {_at(df, df[c].isna())}")
     bad = ~df.condition.isin(list(conditions)).to_numpy()
     if bad.any(): raise ValueError(f"condition: unknown value {df.condition[bad].iloc[0]!r} at {_at(df, bad)}; known: {list(conditions)}")
-    key = ["task", "condition", "trial"]; dup = df.duplicated(key, keep=False).to_numpy()
+    key = ["task", "condition", "trial"]
+    dup = df.duplicated(key, keep=False).to_numpy()
     if dup.any():
-        first = _py(tuple(df.loc[dup, key].iloc[0])); rows = np.flatnonzero((df[key] == first).all(axis=1)).tolist()
+        first = _py(tuple(df.loc[dup, key].iloc[0]))
+        rows = np.flatnonzero((df[key] == first).all(axis=1)).tolist()
         raise ValueError(f"trial: duplicated (task, condition, trial) id {first} at rows {rows}")
     df["success"] = _boolean(df, "success")
     if "completed" in df.columns: df = _with_progress(df)
@@ -377,9 +382,12 @@ def alignment(diag: pd.DataFrame,  # condition, task and the diagnostic column
     tau, p = kendalltau(x, y)
     if not np.isfinite(tau): raise ValueError(f"alignment: {diagnostic!r} or {outcome!r} is constant over the cells")
     idx = np.random.default_rng(seed).integers(0, n, (n_boot, n))
-    boot = _tau_b(x[idx], y[idx]); boot = boot[np.isfinite(boot)]
-    loo = np.array([np.delete(np.arange(n), i) for i in range(n)]); jack = _tau_b(x[loo], y[loo])
-    a = (1 - level) / 2; pct = tuple(float(v) for v in np.quantile(boot, [a, 1 - a]))
+    boot = _tau_b(x[idx], y[idx])
+    boot = boot[np.isfinite(boot)]
+    loo = np.array([np.delete(np.arange(n), i) for i in range(n)])
+    jack = _tau_b(x[loo], y[loo])
+    a = (1 - level) / 2
+    pct = tuple(float(v) for v in np.quantile(boot, [a, 1 - a]))
     bca = bca_interval(boot, float(tau), np.nan_to_num(jack, nan=float(tau)), level)
     lo, hi = bca if method == "bca" else pct
     return Alignment(float(tau), float(p), CI(float(tau), lo, hi, method, pct, bca, level, len(boot), "(condition, task) cells", n, seed), sign, cells)

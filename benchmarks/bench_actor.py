@@ -36,7 +36,11 @@ def main(steps: int, paper: bool, rounds: int = 9):
     def plain_step(actor, opt, sched):
         b, noise, t = draw()
         loss = actor.losses(b, noise, t).mean()
-        opt.zero_grad(set_to_none=True); loss.backward(); nn.utils.clip_grad_norm_(actor.parameters(), cfg.grad_clip); opt.step(); sched.step()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(actor.parameters(), cfg.grad_clip)
+        opt.step()
+        sched.step()
     runs = {"unweighted": (lambda a, o, s, c: plain_step(a, o, s), cfg)}
     for cond in ("sft", "weight", "filter", "dagger"):
         runs[cond] = (lambda a, o, s, c: actor_update(a, o, s, c, *draw(), data.sources), ActorConfig(**{**cfg.__dict__, "condition": cond}))
@@ -55,5 +59,8 @@ def main(steps: int, paper: bool, rounds: int = 9):
         if k != "unweighted": print(f"  {k:<8} actor_update: {med[k] * 1e3:7.1f} ms/step  overhead vs baseline {med[k] / base - 1:+6.1%}")
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser(); ap.add_argument("--steps", type=int, default=10); ap.add_argument("--paper", action="store_true")
-    a = ap.parse_args(); main(a.steps, a.paper)
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--paper", action="store_true")
+    a = ap.parse_args()
+    main(a.steps, a.paper)

@@ -19,7 +19,8 @@ def paper_scale_frames(n_frames: int, seed: int = 0) -> pd.DataFrame:
     rng = np.random.default_rng(seed)
     lengths = rng.integers(1200, 3100, size=n_frames // 2150 + 1)
     lengths = lengths[np.cumsum(lengths) <= n_frames]
-    n = int(lengths.sum()); ep = np.repeat(np.arange(len(lengths)), lengths)
+    n = int(lengths.sum())
+    ep = np.repeat(np.arange(len(lengths)), lengths)
     starts = np.repeat(np.cumsum(lengths) - lengths, lengths)
     src = rng.choice(3, len(lengths), p=[0.9, 0.05, 0.05])
     return pd.DataFrame({"episode_index": ep, "frame_index": np.arange(n) - starts, "source": src[ep],
@@ -29,13 +30,17 @@ def paper_scale_frames(n_frames: int, seed: int = 0) -> pd.DataFrame:
 def best_of(fn, k=3):
     ts = []
     for _ in range(k):
-        t0 = time.perf_counter(); out = fn(); ts.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t0)
     return min(ts), out
 
 def main(n_frames: int, lr_frames: int):
     root = Path(tempfile.mkdtemp()) / "paper_scale"
     frames = paper_scale_frames(n_frames)
-    t0 = time.perf_counter(); write_frames(root, frames); print(f"wrote {len(frames):,} frames, {frames.episode_index.nunique():,} episodes in {time.perf_counter()-t0:.1f} s")
+    t0 = time.perf_counter()
+    write_frames(root, frames)
+    print(f"wrote {len(frames):,} frames, {frames.episode_index.nunique():,} episodes in {time.perf_counter()-t0:.1f} s")
     cols = ["episode_index", "frame_index", "index", "task_index", "source", "success", "intervention", "subtask"]
     t_raw, _ = best_of(lambda: pq.read_table(next((root / "data").glob("**/*.parquet")), columns=cols))
     t_ours, table = best_of(lambda: load_chunks(root))
@@ -56,4 +61,5 @@ if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--frames", type=int, default=4_300_000)
     p.add_argument("--lerobot-frames", type=int, default=20_000)
-    a = p.parse_args(); main(a.frames, a.lerobot_frames)
+    a = p.parse_args()
+    main(a.frames, a.lerobot_frames)

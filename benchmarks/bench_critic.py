@@ -15,7 +15,8 @@ from advguide.embed import ChunkFeatures
 def fake(n, cams=1, img_dim=64, state_dim=14, C=30, A=14, seed=0):
     "A chunk table and features of n rows (episodes of 100 chunks, terminal reward on half of them)."
     rng = np.random.default_rng(seed)
-    ep = np.arange(n) // 100; last = np.r_[ep[1:] != ep[:-1], True]
+    ep = np.arange(n) // 100
+    last = np.r_[ep[1:] != ep[:-1], True]
     tab = pd.DataFrame({"episode": ep, "t": np.arange(n) % 100, "reward": (last & (ep % 2 == 0)).astype(float), "done": last.astype(int),
                         "next_row": np.where(last, -1, np.arange(n) + 1), "source": "demo"})
     f = ChunkFeatures(rng.normal(size=(n, cams, img_dim)).astype(np.float32), rng.normal(size=(n, state_dim)).astype(np.float32),
@@ -26,15 +27,20 @@ def _sync(device):
     if str(device).startswith("cuda"): torch.cuda.synchronize()
 
 def measure(name, cfg, tab, feats, steps, device="cpu"):
-    data = CriticData(tab, feats, cfg, device); critic = Critic(cfg, data).to(device); gen = torch.Generator(device=device).manual_seed(0)
+    data = CriticData(tab, feats, cfg, device)
+    critic = Critic(cfg, data).to(device)
+    gen = torch.Generator(device=device).manual_seed(0)
     draw = lambda: torch.randint(data.n, (cfg.batch_size,), generator=gen, device=device)
     for _ in range(2): critic.update(data.batch(draw()))
-    _sync(device); t0 = time.perf_counter()
+    _sync(device)
+    t0 = time.perf_counter()
     for _ in range(steps): critic.update(data.batch(draw()))
-    _sync(device); step = (time.perf_counter() - t0) / steps
+    _sync(device)
+    step = (time.perf_counter() - t0) / steps
     t0 = time.perf_counter()
     for _ in range(steps): data.batch(draw())
-    _sync(device); load = (time.perf_counter() - t0) / steps
+    _sync(device)
+    load = (time.perf_counter() - t0) / steps
     print(f"{name:38s} {step*1000:8.1f} ms/update  {1/step:6.2f} updates/s  {cfg.batch_size/step:9,.0f} samples/s  batch building {load/step:5.1%} of the step")
     return step
 
@@ -51,6 +57,8 @@ def main(rows, steps, device="cpu"):
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--rows", type=int, default=100_000); p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--rows", type=int, default=100_000)
+    p.add_argument("--steps", type=int, default=10)
     p.add_argument("--device", default="cpu", help="cpu, cuda, ...")
-    a = p.parse_args(); main(a.rows, a.steps, a.device)
+    a = p.parse_args()
+    main(a.rows, a.steps, a.device)

@@ -25,7 +25,8 @@ from advguide.actor import ActorConfig, ActorData, train_actor
 def _bench_critic():
     "benchmarks/bench_critic.py as a module (loaded from its file: this folder is not a package, nor put on sys.path)."
     spec = importlib.util.spec_from_file_location("bench_critic", Path(__file__).parent / "bench_critic.py")
-    mod = importlib.util.module_from_spec(spec); spec.loader.exec_module(mod)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
     return mod
 
 def cosine(a, b) -> float:
@@ -56,14 +57,16 @@ def check_critics(device):
 
 def check_encoders(device):
     from advguide.tiny import make_tiny_smolvlm, tiny_smolvla, tiny_pi05
-    rng = np.random.default_rng(0); imgs = rng.integers(0, 256, (6, 48, 64, 3), dtype=np.uint8)
+    rng = np.random.default_rng(0)
+    imgs = rng.integers(0, 256, (6, 48, 64, 3), dtype=np.uint8)
     out = {"dtype": str(compute_device(device)[1])}
     out["efficientnet_cos"] = cosine(EfficientNetLite0Encoder(96, device=device).encode(imgs), EfficientNetLite0Encoder(96, device="cpu").encode(imgs))
     with tempfile.TemporaryDirectory() as d:
         path = make_tiny_smolvlm(Path(d) / "smolvlm", seed=0)
         out["smolvlm_cos"] = cosine(SmolVLMEncoder(str(path), device=device).encode(imgs), SmolVLMEncoder(str(path), device="cpu").encode(imgs))
     for name, make in (("smolvla", tiny_smolvla), ("pi05", tiny_pi05)):
-        on = PolicyEncoder(make(seed=0), device=device).encode(imgs); cpu = PolicyEncoder(make(seed=0), device="cpu").encode(imgs)
+        on = PolicyEncoder(make(seed=0), device=device).encode(imgs)
+        cpu = PolicyEncoder(make(seed=0), device="cpu").encode(imgs)
         out[f"{name}_policy_cos"] = cosine(on, cpu)
     assert min(v for k, v in out.items() if k.endswith("_cos")) > 0.98, out
     return out
@@ -81,7 +84,8 @@ def check_actor(device):
     return {"resume_max_loss_gap": gap, "final_loss": float(full.loss.iloc[-1])}
 
 def check_speed(device):
-    bc = _bench_critic(); fake, measure = bc.fake, bc.measure
+    bc = _bench_critic()
+    fake, measure = bc.fake, bc.measure
     tab3, f3 = fake(20_000, cams=3, img_dim=256)
     return {"small_ms": 1000 * measure("IQL, small Transformer (default)", CriticConfig("iql", batch_size=2048), tab3, f3, 10, device),
             "paper_ms": 1000 * measure("IQL, paper Transformer preset", paper_config(method="iql"), tab3, f3, 5, device)}
@@ -103,7 +107,9 @@ def main(device, out, only=tuple(CHECKS)) -> dict:
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu"); p.add_argument("--out", default="device_check.json")
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--out", default="device_check.json")
     p.add_argument("--only", nargs="+", choices=list(CHECKS), default=list(CHECKS))
-    a = p.parse_args(); rep = main(a.device, a.out, a.only)
+    a = p.parse_args()
+    rep = main(a.device, a.out, a.only)
     sys.exit(0 if all(r["ok"] for r in rep.values() if isinstance(r, dict)) else 1)

@@ -17,10 +17,13 @@ def small(**kw): return ActorConfig(**{**dict(hidden=32, n_layers=2, batch_size=
 
 def test_per_sample_loss_is_the_plain_reference():
     data = toy_mixture(64, chunk=3, seed=1)
-    mask = torch.ones(64, 3, dtype=torch.bool); mask[::3, 2] = False; data.mask = mask
+    mask = torch.ones(64, 3, dtype=torch.bool)
+    mask[::3, 2] = False
+    data.mask = mask
     actor = Actor(small(), data)
     g = torch.Generator().manual_seed(0)
-    b = data.batch(torch.arange(64)); noise, t = torch.randn(b["act"].shape, generator=g), sample_time(64, g)
+    b = data.batch(torch.arange(64))
+    noise, t = torch.randn(b["act"].shape, generator=g), sample_time(64, g)
     got = actor.losses(b, noise, t)
     ref = []
     for i in range(64):                      # one sample at a time, written out
@@ -42,7 +45,8 @@ def test_weighting_moves_the_policy_to_the_good_mode(seed):
 
 def test_zero_weight_batches_are_skipped_and_counted():
     toy = toy_mixture(64, seed=0)
-    toy.human = torch.zeros_like(toy.human); toy.human[0] = 1          # one human sample: most batches of 4 have none
+    toy.human = torch.zeros_like(toy.human)
+    toy.human[0] = 1          # one human sample: most batches of 4 have none
     actor, h = train_actor(toy, small(condition="dagger", batch_size=4, updates=20), progress=False)
     assert h.skipped.any() and (~h.skipped).any()
     assert h.loss[h.skipped].isna().all() and np.isfinite(h.loss[~h.skipped]).all()
@@ -81,11 +85,14 @@ DIST = textwrap.dedent('''
 
 def _free_port() -> int:
     import socket
-    with socket.socket() as s: s.bind(("127.0.0.1", 0)); return s.getsockname()[1]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 @pytest.mark.parametrize("cond", ["filter", "weight"])
 def test_two_processes_match_one(tmp_path, cond):
-    script = tmp_path / "run.py"; script.write_text(DIST)
+    script = tmp_path / "run.py"
+    script.write_text(DIST)
     one, two = tmp_path / "one.json", tmp_path / "two.json"
     env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
     r = subprocess.run([sys.executable, str(script), cond, str(one)], capture_output=True, text=True, env=env, cwd=REPO, timeout=300)
@@ -141,7 +148,8 @@ def test_adapter_weights_one_is_lerobot_mean_and_training_steps(synth, tiny, kin
     assert not batch["action_is_pad"].any()
     per = policy_losses(pol, batch, seed=1)
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(1); mean = pol.forward(dict(batch))[0]
+        torch.manual_seed(1)
+        mean = pol.forward(dict(batch))[0]
     torch.testing.assert_close((per * 1.0).sum() / len(per), mean)
     cfg = ActorConfig(condition="filter", batch_size=4, updates=4, warmup=1, lr=1e-3, checkpoint_every=2)
     before = {k: v.clone() for k, v in pol.state_dict().items()}

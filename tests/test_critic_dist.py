@@ -18,13 +18,18 @@ def worker(rank, world, port, ckpt, out, style="torchrun"):
     tab, feats = chain_dataset(30, seed=0)                      # train_critic joins the process group itself
     critic, hist = train_critic(tab, feats, CriticConfig(**CFG), ckpt_dir=ckpt, device="cpu", progress=False)
     flat = torch.cat([p.detach().flatten() for p in critic.q.parameters()] + [p.detach().flatten() for p in critic.v.parameters()])
-    gathered = [torch.zeros_like(flat) for _ in range(world)]; dist.all_gather(gathered, flat)
-    losses = [None] * world; dist.all_gather_object(losses, hist[0])
+    gathered = [torch.zeros_like(flat) for _ in range(world)]
+    dist.all_gather(gathered, flat)
+    losses = [None] * world
+    dist.all_gather_object(losses, hist[0])
     if rank == 0: torch.save({"params": gathered, "losses": losses}, out)
-    dist.barrier(); dist.destroy_process_group()                # tear down together (a peer leaving early can abort gloo)
+    dist.barrier()
+    dist.destroy_process_group()                # tear down together (a peer leaving early can abort gloo)
 
 def free_port():
-    with socket.socket() as s: s.bind(("127.0.0.1", 0)); return s.getsockname()[1]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 def test_two_processes_stay_in_sync_and_checkpoint(tmp_path):
     out, ckpt = tmp_path / "res.pt", tmp_path / "ckpt"
@@ -42,7 +47,8 @@ def test_an_mpi_launch_joins_the_same_way(tmp_path):
     out = tmp_path / "res.pt"
     mp.spawn(worker, args=(2, free_port(), str(tmp_path / "ckpt"), str(out), "mpi"), nprocs=2, join=True)
     res = torch.load(out)
-    torch.testing.assert_close(res["params"][0], res["params"][1]); assert res["losses"][0] != res["losses"][1]
+    torch.testing.assert_close(res["params"][0], res["params"][1])
+    assert res["losses"][0] != res["losses"][1]
     assert len(torch.load(tmp_path / "ckpt" / "critic.pt", weights_only=False)["gens"]) == 2
 
 SCRIPT = '''

@@ -43,7 +43,8 @@ def test_matches_reference_loop(tmp_path, d):
     ep = np.repeat(np.arange(len(lengths)), lengths)
     fr = pd.DataFrame({"episode_index": ep, "frame_index": np.concatenate([np.arange(L) for L in lengths]),
                        "source": np.repeat(src, lengths), "success": np.repeat(ok, lengths), "intervention": human})
-    root = tmp_path / "ds"; shutil.rmtree(root, ignore_errors=True)
+    root = tmp_path / "ds"
+    shutil.rmtree(root, ignore_errors=True)
     write_frames(root, fr)
     ref = reference(lengths, src, ok, human, C, partial, rule)
     if partial == "drop" and min(lengths) < C:
@@ -92,7 +93,8 @@ def test_several_data_files_read_as_one(tmp_path):
     root = write_frames(tmp_path / "d", fr)
     whole = load_chunks(root, chunk_len=6)
     f = root / "data" / "chunk-000" / "file-000.parquet"
-    tab = pq.read_table(f); f.unlink()
+    tab = pq.read_table(f)
+    f.unlink()
     pq.write_table(tab.slice(0, 20), root / "data" / "chunk-000" / "file-000.parquet")
     pq.write_table(tab.slice(20), root / "data" / "chunk-000" / "file-001.parquet")
     assert load_chunks(root, chunk_len=6).equals(whole)

@@ -4,7 +4,8 @@ from pathlib import Path
 import pytest
 pytest.importorskip("torch")
 _spec = importlib.util.spec_from_file_location("device_check", Path(__file__).resolve().parents[1] / "benchmarks" / "device_check.py")
-device_check = importlib.util.module_from_spec(_spec); _spec.loader.exec_module(device_check)
+device_check = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(device_check)
 
 def test_dry_run_on_the_cpu_is_exact(tmp_path):
     rep = device_check.main("cpu", tmp_path / "report.json", only=("critics", "encoders", "actor"))

@@ -19,10 +19,12 @@ SIM_CONDITIONS = (*CONDITIONS, *(c for c in ABLATIONS if c != "Weight"))
 def execute(notebook: str, out_dir: Path, **params) -> Path:
     "Run nbs/figures/<notebook>.ipynb under papermill (the venv's python3 kernel) with out_dir and `params`."
     import papermill as pm
-    out = out_dir / "_runs" / f"{params.get('name', notebook)}.ipynb"; out.parent.mkdir(parents=True, exist_ok=True)
+    out = out_dir / "_runs" / f"{params.get('name', notebook)}.ipynb"
+    out.parent.mkdir(parents=True, exist_ok=True)
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("PATH", str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
-        mp.setenv("MPLBACKEND", "Agg"); mp.setenv("HF_HUB_OFFLINE", "1")
+        mp.setenv("MPLBACKEND", "Agg")
+        mp.setenv("HF_HUB_OFFLINE", "1")
         pm.execute_notebook(str(ROOT / "nbs" / "figures" / f"{notebook}.ipynb"), str(out), parameters={"out_dir": str(out_dir), **params},
                             kernel_name="python3", cwd=str(ROOT), progress_bar=False)
     return out
@@ -107,7 +109,8 @@ def test_sample_contrast_pairs(outputs):
 
 def fake_sim(d: Path, n_trials: int = 6) -> dict:
     "Tiny CSVs in the data/sim schema under `d` (rq1, eta2, trials, ablation); returns their paths."
-    d.mkdir(parents=True, exist_ok=True); rng = np.random.default_rng(0)
+    d.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(0)
     rq1 = pd.DataFrame([dict(task=t, critic=c, advantage=a, diagnostic=g, value=v, low=v - 0.05, high=v + 0.05, ci="bca", n_boot=500, units=40 + 10 * i, skipped=0)
                         for i, t in enumerate(SIM_TASKS) for g in ("R_int", "R_prog", "GT") for (c, a), v in zip(CONFIGS, rng.uniform(0.55, 0.9, 7).round(3))])
     eta2 = pd.DataFrame([dict(calibration=c, task=t, eta2=round(0.1 / (k + 1) + 0.01 * i, 4)) for i, t in enumerate(SIM_TASKS) for k, c in enumerate(CALIBRATIONS)])
@@ -126,7 +129,8 @@ def fake_sim(d: Path, n_trials: int = 6) -> dict:
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):
     "The simulated study's renderings of fake data/sim CSVs, as .ci/figures.py runs them, into one temporary folder."
-    d = tmp_path_factory.mktemp("sim"); src = fake_sim(d / "data")
+    d = tmp_path_factory.mktemp("sim")
+    src = fake_sim(d / "data")
     execute("rq1_diagnostics", d, results_csv=str(src["rq1"]), name="sim_rq1_diagnostics")
     execute("table2_eta2", d, pipeline_eta2=str(src["eta2"]), pipeline_name="sim_table2_eta2")
     execute("table3_policy", d, trials_csv=str(src["trials"]), name="sim_table3_policy", n_boot=200)

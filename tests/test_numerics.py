@@ -39,8 +39,11 @@ def ref_mc(r, d, ep, gamma):
 def ref_calibrate(u, src, key, rule, bins, min_count, floor):
     z = np.empty(len(u))
     for s in np.unique(src):
-        m = src == s; mu_s, sd_s = u[m].mean(), u[m].std()
-        if rule == "raw": z[m] = u[m]; continue
+        m = src == s
+        mu_s, sd_s = u[m].mean(), u[m].std()
+        if rule == "raw":
+            z[m] = u[m]
+            continue
         b = np.zeros(len(u), int) if rule == "global" else np.minimum((np.clip(key, 0, 1) * bins).astype(int), bins - 1)
         for k in np.unique(b[m]):
             mk = m & (b == k)
@@ -49,7 +52,8 @@ def ref_calibrate(u, src, key, rule, bins, min_count, floor):
     return z
 
 def ref_eta(z, g):
-    keep = g >= 0; z, g = z[keep], g[keep]
+    keep = g >= 0
+    z, g = z[keep], g[keep]
     m = z.mean()
     return sum((g == k).sum() * (z[g == k].mean() - m) ** 2 for k in np.unique(g)) / ((z - m) ** 2).sum()
 
@@ -58,7 +62,8 @@ def ref_eta(z, g):
 @st.composite
 def tables(draw, max_eps=6):
     lens = draw(st.lists(st.integers(1, 14), min_size=1, max_size=max_eps))
-    N = sum(lens); ep = np.repeat(np.arange(len(lens)), lens)
+    N = sum(lens)
+    ep = np.repeat(np.arange(len(lens)), lens)
     last = np.r_[ep[1:] != ep[:-1], True]
     d = np.zeros(N, int)
     ends = draw(st.lists(st.booleans(), min_size=len(lens), max_size=len(lens)))       # episodes with/without done
@@ -90,8 +95,12 @@ def test_single_row_and_short_episodes():
 
 def test_never_reads_across_episodes():
     rng = np.random.default_rng(1)
-    ep = np.repeat([0, 1], [5, 5]); d = np.r_[np.zeros(4), 1, np.zeros(4), 1].astype(int); r = d.astype(float)
-    v = rng.normal(size=10); v2 = v.copy(); v2[5:] += 100          # change only episode 1's values
+    ep = np.repeat([0, 1], [5, 5])
+    d = np.r_[np.zeros(4), 1, np.zeros(4), 1].astype(int)
+    r = d.astype(float)
+    v = rng.normal(size=10)
+    v2 = v.copy()
+    v2[5:] += 100          # change only episode 1's values
     np.testing.assert_array_equal(nstep_td(r, d, v, v, ep)[:5], nstep_td(r, d, v2, v2, ep)[:5])
 
 def test_unsorted_and_bad_inputs():
@@ -103,7 +112,9 @@ def test_unsorted_and_bad_inputs():
 
 def test_torch_inputs_match_numpy():
     torch = pytest.importorskip("torch")
-    rng = np.random.default_rng(0); ep = np.repeat(np.arange(4), 6); d = np.r_[ep[1:] != ep[:-1], True].astype(int)
+    rng = np.random.default_rng(0)
+    ep = np.repeat(np.arange(4), 6)
+    d = np.r_[ep[1:] != ep[:-1], True].astype(int)
     r, v, vt = d * 1.0, rng.random(24), rng.random(24)
     out = nstep_td(*(torch.tensor(a) for a in (r, d, v, vt, ep)))
     assert isinstance(out, torch.Tensor)
@@ -113,7 +124,8 @@ def test_torch_inputs_match_numpy():
 
 @st.composite
 def advantages(draw):
-    n = draw(st.integers(40, 400)); rng = np.random.default_rng(draw(st.integers(0, 2 ** 31)))
+    n = draw(st.integers(40, 400))
+    rng = np.random.default_rng(draw(st.integers(0, 2 ** 31)))
     src = rng.choice(np.array(["demo", "rollout", "takeover"]), n)
     key = rng.random(n) ** draw(st.sampled_from([0.3, 1.0, 3.0]))
     u = rng.normal(size=n) * (1 + 3 * key) + 2 * key
@@ -130,7 +142,8 @@ def test_calibrator_matches_loop(a, rule, bins, min_count):
 @given(advantages(), st.sampled_from(["global", "temporal", "value"]), st.floats(0.1, 50), st.floats(-20, 20))
 def test_calibration_is_affine_invariant(a, rule, scale, shift):
     u, src, key = a
-    z1 = Calibrator(rule).fit_transform(u, src, key); z2 = Calibrator(rule).fit_transform(scale * u + shift, src, key)
+    z1 = Calibrator(rule).fit_transform(u, src, key)
+    z2 = Calibrator(rule).fit_transform(scale * u + shift, src, key)
     np.testing.assert_allclose(z1, z2, rtol=1e-7, atol=1e-7)
 
 @settings(max_examples=60, deadline=None)
@@ -147,24 +160,32 @@ def test_large_groups_are_standardized(a, rule):
                 assert abs(z[m].mean()) < 1e-9 and abs(z[m].std() - 1) < 1e-9
 
 def test_group_of_exactly_min_count_uses_own_stats():
-    u = np.r_[np.arange(32.0), np.arange(31.0) * 5]; key = np.r_[np.zeros(32), np.ones(31)]
+    u = np.r_[np.arange(32.0), np.arange(31.0) * 5]
+    key = np.r_[np.zeros(32), np.ones(31)]
     cal = Calibrator("value", bins=2, min_count=32).fit(u, np.array(["demo"] * 63), key)
     assert cal.stats.fallback.tolist() == [False, True]
     z = cal.transform(u, np.array(["demo"] * 63), key)
     assert abs(z[:32].mean()) < 1e-12 and abs(z[:32].std() - 1) < 1e-12
 
 def test_frozen_statistics_apply_to_new_data_and_roundtrip(tmp_path):
-    rng = np.random.default_rng(0); u = rng.normal(size=500); src = np.array(["demo", "rollout"] * 250); key = rng.random(500)
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=500)
+    src = np.array(["demo", "rollout"] * 250)
+    key = rng.random(500)
     cal = Calibrator("temporal").fit(u, src, key)
-    u2 = rng.normal(size=7); s2 = np.array(["rollout"] * 7); k2 = rng.random(7)
+    u2 = rng.normal(size=7)
+    s2 = np.array(["rollout"] * 7)
+    k2 = rng.random(7)
     back = Calibrator.load(cal.save(tmp_path / "c.json"))
     np.testing.assert_array_equal(back.transform(u2, s2, k2), cal.transform(u2, s2, k2))
     with pytest.raises(ValueError, match="'takeover' was not seen"): cal.transform(u2, np.array(["takeover"] * 7), k2)
 
 def test_zero_variance_bin_uses_floor():
-    u = np.r_[np.full(40, 3.0), np.linspace(-1, 1, 40)]; key = np.r_[np.zeros(40), np.ones(40)]
+    u = np.r_[np.full(40, 3.0), np.linspace(-1, 1, 40)]
+    key = np.r_[np.zeros(40), np.ones(40)]
     cal = Calibrator("value", bins=2).fit(u, np.array(["demo"] * 80), key)
-    np.testing.assert_allclose(cal.scale[0], 0.1 * u.std()); assert cal.stats.floored.tolist() == [True, False]
+    np.testing.assert_allclose(cal.scale[0], 0.1 * u.std())
+    assert cal.stats.floored.tolist() == [True, False]
     np.testing.assert_allclose(cal.transform(u, np.array(["demo"] * 80), key)[:40], 0)
 
 # ---------- eta squared ----------
@@ -172,7 +193,9 @@ def test_zero_variance_bin_uses_floor():
 @settings(max_examples=80, deadline=None)
 @given(st.integers(5, 300), st.integers(1, 6), st.integers(0, 2 ** 31), st.floats(0.1, 100), st.floats(-50, 50))
 def test_eta_squared_loop_bounds_and_affine_invariance(n, k, seed, a, b):
-    rng = np.random.default_rng(seed); g = rng.integers(-1, k, n); z = rng.normal(g * 0.5, 1)
+    rng = np.random.default_rng(seed)
+    g = rng.integers(-1, k, n)
+    z = rng.normal(g * 0.5, 1)
     assume((g >= 0).sum() >= 2 and z[g >= 0].std() > 1e-6)
     import warnings
     with warnings.catch_warnings():
@@ -183,8 +206,11 @@ def test_eta_squared_loop_bounds_and_affine_invariance(n, k, seed, a, b):
         np.testing.assert_allclose(eta_squared(a * z + b, g), e, rtol=1e-7, atol=1e-9)
 
 def test_eta_squared_against_statsmodels_anova():
-    smf = pytest.importorskip("statsmodels.formula.api"); from statsmodels.stats.anova import anova_lm
-    rng = np.random.default_rng(3); g = rng.integers(0, 6, 5000); z = rng.standard_t(3, 5000) + 0.2 * g
+    smf = pytest.importorskip("statsmodels.formula.api")
+    from statsmodels.stats.anova import anova_lm
+    rng = np.random.default_rng(3)
+    g = rng.integers(0, 6, 5000)
+    z = rng.standard_t(3, 5000) + 0.2 * g
     aov = anova_lm(smf.ols("z ~ C(g)", data=pd.DataFrame({"z": z, "g": g})).fit())
     assert abs(eta_squared(z, g) - aov.sum_sq.iloc[0] / aov.sum_sq.sum()) < 1e-9
 
@@ -203,7 +229,9 @@ def test_weight_properties(z, beta, c, q):
     if len(np.unique(z)) == len(z): assert f.sum() >= int(np.floor((1 - q) * len(z))) - 1
 
 def test_weighted_loss_and_ess_match_definitions():
-    rng = np.random.default_rng(0); l = rng.random(50); w = rng.random(50)
+    rng = np.random.default_rng(0)
+    l = rng.random(50)
+    w = rng.random(50)
     assert abs(weighted_loss(l, w) - sum(wi * li for wi, li in zip(w, l)) / sum(w)) < 1e-12
     assert abs(effective_sample_size(w) - w.sum() ** 2 / (w ** 2).sum()) < 1e-12
     assert dagger_weights(np.array([1, 0])).tolist() == [1.0, 0.0]

@@ -28,7 +28,8 @@ def record(monkeypatch, obj, name, wrap=None):
     "Replace `obj.name` by a wrapper that records (args, kwargs, result) of each call and returns `wrap(result)`."
     calls, real = [], getattr(obj, name)
     def f(*a, **kw):
-        out = real(*a, **kw); calls.append((a, kw, out))
+        out = real(*a, **kw)
+        calls.append((a, kw, out))
         return wrap(out) if wrap else out
     monkeypatch.setattr(obj, name, f)
     return calls

@@ -17,12 +17,16 @@ class ChatServer(ChatEndpoint):
 
     def _next(self, body):
         kind, arg = self.script.pop(0) if self.script else ("status", 503)
-        if kind == "sleep": time.sleep(arg); return 200, json.dumps(GOOD)
+        if kind == "sleep":
+            time.sleep(arg)
+            return 200, json.dumps(GOOD)
         return (arg, f"scripted {arg}") if kind == "status" else (200, arg)
 
 @pytest.fixture
 def server():
-    s = ChatServer(); yield s; s.close()
+    s = ChatServer()
+    yield s
+    s.close()
 
 @pytest.fixture
 def episode():
@@ -76,7 +80,8 @@ def test_timeout_is_retried(server, episode, tmp_path, monkeypatch):
     assert not isinstance(out, Failure) and len(server.requests) == 2 and time.time() - t0 < 10
 
 def test_missing_key_or_model_is_a_clear_error(server, episode, tmp_path, monkeypatch):
-    monkeypatch.delenv("NO_SUCH_KEY", raising=False); monkeypatch.delenv("ADVGUIDE_VLM_MODEL", raising=False)
+    monkeypatch.delenv("NO_SUCH_KEY", raising=False)
+    monkeypatch.delenv("ADVGUIDE_VLM_MODEL", raising=False)
     with pytest.raises(ValueError, match="no VLM model"): VLMSegmenter("t", ["a"], VLMConfig())
     s = VLMSegmenter("t", ["a"], VLMConfig(model="m", api_key_env="NO_SUCH_KEY", base_url=server.url, max_attempts=1))
     with pytest.raises(ValueError, match=r"no API key: set \$NO_SUCH_KEY"): s.segment_episode(episode)

@@ -13,12 +13,17 @@ from advguide.trials import load_trials
 
 def test_reset_is_deterministic_per_seed():
     env = make_env("insertion", seed=0)
-    a, _ = env.reset(seed=7); b, _ = env.reset(seed=7); c, _ = env.reset(seed=8)
-    np.testing.assert_array_equal(a["objects"], b["objects"]); np.testing.assert_array_equal(a["qpos"], b["qpos"])
+    a, _ = env.reset(seed=7)
+    b, _ = env.reset(seed=7)
+    c, _ = env.reset(seed=8)
+    np.testing.assert_array_equal(a["objects"], b["objects"])
+    np.testing.assert_array_equal(a["qpos"], b["qpos"])
     assert not np.allclose(a["objects"], c["objects"])
     hold = np.r_[a["mocap"][:7], 1, a["mocap"][7:], 1]
-    env.reset(seed=7); x = [env.step(hold)[0]["qpos"] for _ in range(5)]
-    env.reset(seed=7); y = [env.step(hold)[0]["qpos"] for _ in range(5)]
+    env.reset(seed=7)
+    x = [env.step(hold)[0]["qpos"] for _ in range(5)]
+    env.reset(seed=7)
+    y = [env.step(hold)[0]["qpos"] for _ in range(5)]
     np.testing.assert_array_equal(x, y)
 
 
@@ -90,7 +95,8 @@ def test_bad_inputs_name_the_problem():
     with pytest.raises(ValueError, match="unknown task 'stack'"): make_env("stack")
     env = make_env("transfer")
     with pytest.raises(ValueError, match=r"expected shape \(16,\)"): env.step(np.zeros(14))
-    a = np.r_[env.observe()["mocap"][:7], 1, env.observe()["mocap"][7:], 1]; a[2] = np.nan
+    a = np.r_[env.observe()["mocap"][:7], 1, env.observe()["mocap"][7:], 1]
+    a[2] = np.nan
     with pytest.raises(ValueError, match="non-finite value at index 2"): check_action(a)
     with pytest.raises(ValueError, match=r"shape \(H, 16\)"): rollout(env, lambda obs: np.zeros(16), max_steps=5)
     with pytest.raises(ValueError, match="unknown task"): run_trials(HoldPolicy(), "push", 1)

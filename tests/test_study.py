@@ -83,7 +83,8 @@ def even_segments(body) -> tuple:
     import re
     text = body["messages"][0]["content"][0]["text"]
     n, k = int(re.search(r"lasts (\d+) seconds", text).group(1)), len(re.findall(r"^\d+: ", text, re.M))
-    k = min(n, k); cuts = np.linspace(0, n, k + 1).round().astype(int)
+    k = min(n, k)
+    cuts = np.linspace(0, n, k + 1).round().astype(int)
     return 200, json.dumps({"segments": [{"subtask": i, "start": int(cuts[i]), "end": int(cuts[i + 1] - 1), "completed": i < k - 1} for i in range(k)]})
 
 def test_vlm_segments_give_a_second_r_prog_where_an_endpoint_is_configured(study, monkeypatch):
@@ -91,7 +92,8 @@ def test_vlm_segments_give_a_second_r_prog_where_an_endpoint_is_configured(study
     d, res, _ = study
     key, vlm = "sk-study-SECRET-0987654321", ChatEndpoint(even_segments)
     try:
-        monkeypatch.setenv("ADVGUIDE_VLM_MODEL", "fake-vlm"); monkeypatch.setenv("ADVGUIDE_VLM_BASE_URL", vlm.url)
+        monkeypatch.setenv("ADVGUIDE_VLM_MODEL", "fake-vlm")
+        monkeypatch.setenv("ADVGUIDE_VLM_BASE_URL", vlm.url)
         monkeypatch.setenv("OPENAI_API_KEY", key)
         out = run_study(tiny_study(vlm="auto"), d / "outv", d / "work", log=lambda m: None)
         n_eps = res["advantages"].episode.nunique()

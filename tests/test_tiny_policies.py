@@ -40,7 +40,8 @@ def test_padded_steps(policies, kind):
     pol = policies[kind]
     b = tiny_batch(pol, batch_size=3, seed=4)
     pad = torch.zeros(3, pol.config.chunk_size, dtype=torch.bool)
-    pad[0, 1:] = True; pad[2, 3:] = True
+    pad[0, 1:] = True
+    pad[2, 3:] = True
     b["action_is_pad"] = pad
     per, mean = seeded_forward(pol, b, reduction="none"), seeded_forward(pol, b)
     n = (~pad).sum(1).float() if kind == "smolvla" else torch.full((3,), float(pol.config.chunk_size))

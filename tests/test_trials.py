@@ -94,7 +94,8 @@ def records():
 def test_valid_records_load(records, tmp_path):
     t = load_trials(records)
     assert t.progress.tolist() == [1, .25, 1, .75, 1, 0, .4, 1]
-    records.to_csv(tmp_path / "r.csv", index=False); records.to_parquet(tmp_path / "r.parquet")
+    records.to_csv(tmp_path / "r.csv", index=False)
+    records.to_parquet(tmp_path / "r.parquet")
     assert load_trials(tmp_path / "r.csv").equals(t) and load_trials(tmp_path / "r.parquet").equals(t)
 
 @pytest.mark.parametrize("edit, message", [

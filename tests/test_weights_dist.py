@@ -28,11 +28,14 @@ def worker(rank, world, port, out):
     dist.destroy_process_group()
 
 def free_port():
-    with socket.socket() as s: s.bind(("127.0.0.1", 0)); return s.getsockname()[1]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 def test_two_process_gradient_equals_single_process(tmp_path):
     m = model()
-    ref = weighted_loss(per_sample(m, X, Y), W); ref.backward()
+    ref = weighted_loss(per_sample(m, X, Y), W)
+    ref.backward()
     out = tmp_path / "grads.pt"
     mp.spawn(worker, args=(2, free_port(), str(out)), nprocs=2, join=True)
     got = torch.load(out)
