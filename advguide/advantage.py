@@ -5,47 +5,22 @@
 # %% ../nbs/04_advantage.ipynb #90acd732
 from __future__ import annotations
 import numpy as np
+from .core import as_1d, like
 
 # %% auto #0
 __all__ = ['q_minus_v', 'episode_ends', 'stop_rows', 'nstep_td', 'mc_returns']
 
-# %% ../nbs/04_advantage.ipynb #11b3f288
-def _is_torch(x) -> bool: return type(x).__module__.split(".")[0] == "torch"
-
-def _np(x):
-    "A numpy view of a numpy array or a (CPU copy of a) torch tensor."
-    return x.detach().cpu().numpy() if _is_torch(x) else np.asarray(x)
-
-def _like(a: np.ndarray, ref):
-    "`a` as the type of `ref`: a torch tensor on ref's device, or a numpy array."
-    if not _is_torch(ref): return a
-    import torch
-    return torch.as_tensor(a, device=ref.device)
-
-def _finite(name: str, a: np.ndarray):
-    "Raise ValueError if float array `a` holds NaN/inf (one fast sum; the exact row only on failure)."
-    if a.dtype.kind == "f" and not np.isfinite(a.sum()) and not np.isfinite(a).all():
-        raise ValueError(f"{name} has NaN or inf at row {int(np.flatnonzero(~np.isfinite(a))[0])}")
-
-def _check(name: str, x, n: int | None = None, finite: bool = True):
-    "Raise ValueError unless `x` is 1-D, of length `n`, and (if `finite`) free of NaN/inf."
-    a = _np(x)
-    if a.ndim != 1: raise ValueError(f"{name} must be 1-D, got shape {a.shape}")
-    if n is not None and len(a) != n: raise ValueError(f"{name} has {len(a)} rows, expected {n}")
-    if finite: _finite(name, a)
-    return a
-
 # %% ../nbs/04_advantage.ipynb #3c29f55a
 def q_minus_v(q, v):
     "The Q−V advantage (Eq. 2), `q - v`, for aligned arrays or tensors."
-    _check("q", q)
-    _check("v", v, len(_np(q)))
+    n = len(as_1d("q", q))
+    as_1d("v", v, n)
     return q - v
 
 # %% ../nbs/04_advantage.ipynb #6f3b539a
 def episode_ends(episode, n: int) -> np.ndarray:
     "Rows that end an episode (ids checked to be grouped: one that goes down means the table is unsorted)."
-    ep = _check("episode", episode, n)
+    ep = as_1d("episode", episode, n)
     if n == 0: return np.zeros(0, np.intp)
     ends = np.flatnonzero(ep[1:] != ep[:-1])
     bad = ep[ends + 1] < ep[ends]
@@ -89,9 +64,9 @@ def nstep_td(reward, done, v, v_target, episode, n: int = 10, gamma: float = 0.9
     "Chunk-level n-step TD advantage (Eq. 3), never reading across an episode boundary."
     if not isinstance(n, (int, np.integer)) or n < 1: raise ValueError(f"n must be an integer >= 1, got {n!r}")
     if not 0 < gamma <= 1: raise ValueError(f"gamma must be in (0, 1], got {gamma!r}")
-    r = _check("reward", reward, finite=False)
+    r = as_1d("reward", reward, finite=False)
     N = len(r)           # zeros are finite: checked on its nonzeros below
-    d, vv, vt = _check("done", done, N), _check("v", v, N), _check("v_target", v_target, N)
+    d, vv, vt = as_1d("done", done, N), as_1d("v", v, N), as_1d("v_target", v_target, N)
     pos = stop_rows(d, episode_ends(episode, N))
     term = d[pos] != 0
     adv = np.empty(N, np.result_type(vv.dtype, vt.dtype, np.float32))
@@ -101,15 +76,15 @@ def nstep_td(reward, done, v, v_target, episode, n: int = 10, gamma: float = 0.9
     adv[t] = np.where(term[s], 0.0, gamma ** L * vt[pos[s]])         # near rows: cut at the stop
     _add_reward_sum(adv, r, pos, term, t, L + term[s], n, gamma)
     adv -= vv
-    return _like(adv, v)
+    return like(adv, v)
 
 # %% ../nbs/04_advantage.ipynb #d5a01736
 def mc_returns(reward, done, episode, gamma: float = 0.96):
     "Discounted Monte Carlo return G_t = r_t + gamma (1 - d_t) G_{t+1}, within each episode."
     if not 0 < gamma <= 1: raise ValueError(f"gamma must be in (0, 1], got {gamma!r}")
-    r = _check("reward", reward)
+    r = as_1d("reward", reward)
     N = len(r)
-    d, ends = _check("done", done, N), episode_ends(episode, N)
+    d, ends = as_1d("done", done, N), episode_ends(episode, N)
     last = np.zeros(N, bool)
     last[ends] = True
     a = r.astype(np.float64).copy()
@@ -120,4 +95,4 @@ def mc_returns(reward, done, episode, gamma: float = 0.96):
         b[:-s] *= b[s:]
         b[-s:] = 0
         s *= 2
-    return _like(a.astype(np.result_type(r.dtype, np.float32), copy=False), reward)
+    return like(a.astype(np.result_type(r.dtype, np.float32), copy=False), reward)

@@ -27,7 +27,9 @@ class CI:
     n: int  # units
     seed: int  # seed of the resampling
 
-    def __repr__(self): return f"{self.stat:.4f} [{self.low:.4f}, {self.high:.4f}] ({self.method} {self.level:.0%}, {self.n_boot} resamples of {self.resample}, n={self.n})"
+    def __repr__(self):
+        return (f"{self.stat:.4f} [{self.low:.4f}, {self.high:.4f}] "
+                f"({self.method} {self.level:.0%}, {self.n_boot} resamples of {self.resample}, n={self.n})")
 
 # %% ../nbs/05a_bootstrap.ipynb #e19dc031
 def _resampled_means(x: np.ndarray, n_boot: int, rng: np.random.Generator, max_distinct: int = 64) -> np.ndarray:

@@ -8,37 +8,32 @@ import json
 from pathlib import Path
 import numpy as np
 import pandas as pd
-from .core import atomic_path
+from fastcore.basics import patch
+from .core import atomic_path, as_1d
 
 # %% auto #0
-__all__ = ['RULES', 'value_bins', 'temporal_bins', 'group_stats', 'merge_stats', 'Calibrator', 'fit', 'transform',
-           'fit_transform', 'to_dict', 'save', 'from_dict', 'load']
+__all__ = ['RULES', 'value_bins', 'temporal_bins', 'group_stats', 'merge_stats', 'Calibrator', 'from_dict']
 
 # %% ../nbs/07_calibrate.ipynb #1384366f
-def _finite(name: str, a) -> np.ndarray:
-    "`a` as a 1-D float array, or a ValueError naming NaN/inf."
-    a = np.asarray(a, dtype=np.float64)
-    if a.ndim != 1: raise ValueError(f"{name} must be 1-D, got shape {a.shape}")
-    if not np.isfinite(a.sum()) and not np.isfinite(a).all():
-        raise ValueError(f"{name} has NaN or inf at row {int(np.flatnonzero(~np.isfinite(a))[0])}")
-    return a
-
 def _nbins(bins) -> int:
-    if not isinstance(bins, (int, np.integer)) or bins < 1: raise ValueError(f"bins must be an integer >= 1, got {bins!r}")
+    "`bins` as an int, or a ValueError unless it is an integer >= 1."
+    if not isinstance(bins, (int, np.integer)) or bins < 1:
+        raise ValueError(f"bins must be an integer >= 1, got {bins!r}")
     return int(bins)
 
 # %% ../nbs/07_calibrate.ipynb #b91da7ce
 def value_bins(values, bins: int = 8) -> np.ndarray:
     "Bin ids 0..bins-1 of `values` clipped to [0, 1], equal-width bins (1.0 falls in the last bin)."
     b = _nbins(bins)
-    x = _finite("values", values) * b                   # floor(clip(v, 0, 1) * b), capped at b - 1
+    x = as_1d("values", values, dtype=np.float64) * b   # floor(clip(v, 0, 1) * b), capped at b - 1
     np.clip(x, 0, b - 1, out=x)
     return x.astype(np.intp)
 
 def temporal_bins(rel_time, bins: int = 8) -> np.ndarray:
     "Bin ids 0..bins-1 of episode-relative time in [0, 1], equal-width bins (1.0 falls in the last bin)."
-    t = _finite("rel_time", rel_time)
-    if len(t) and (t.min() < 0 or t.max() > 1): raise ValueError(f"rel_time must lie in [0, 1]; got values in [{t.min()}, {t.max()}]")
+    t = as_1d("rel_time", rel_time, dtype=np.float64)
+    if len(t) and (t.min() < 0 or t.max() > 1):
+        raise ValueError(f"rel_time must lie in [0, 1]; got values in [{t.min()}, {t.max()}]")
     return value_bins(t, bins)
 
 # %% ../nbs/07_calibrate.ipynb #13414217
@@ -56,7 +51,9 @@ def _codes(source, n: int, known: list | None = None) -> tuple[np.ndarray, list]
     lut = np.array([known.index(l) if l in known else -1 for l in labels], np.intp)
     if (lut < 0).any():
         present = np.isin(np.flatnonzero(lut < 0), codes)
-        if present.any(): raise ValueError(f"source {labels[int(np.flatnonzero(lut < 0)[present][0])]!r} was not seen when the calibrator was fitted (fitted on {known})")
+        if present.any():
+            new = labels[int(np.flatnonzero(lut < 0)[present][0])]
+            raise ValueError(f"source {new!r} was not seen when the calibrator was fitted (fitted on {known})")
     same = len(lut) <= len(known) and (lut == np.arange(len(lut))).all()
     return (codes.astype(np.intp) if same else lut[codes]), list(known)
 
@@ -84,44 +81,50 @@ class Calibrator:
                  min_count: int = 32,  # bins with fewer samples use the source's global statistics
                  floor: float = 0.1):  # sigma_min = floor x the source's global std
         if rule not in RULES: raise ValueError(f"rule must be one of {RULES}, got {rule!r}")
-        if not isinstance(min_count, (int, np.integer)) or min_count < 1: raise ValueError(f"min_count must be an integer >= 1, got {min_count!r}")
+        if not isinstance(min_count, (int, np.integer)) or min_count < 1:
+            raise ValueError(f"min_count must be an integer >= 1, got {min_count!r}")
         if not floor >= 0: raise ValueError(f"floor must be >= 0, got {floor!r}")
         self.rule, self.bins, self.min_count, self.floor = rule, _nbins(bins), int(min_count), float(floor)
         self.sources, self.mu, self.scale, self.stats = None, None, None, None
 
-    def __repr__(self): return f"Calibrator(rule={self.rule!r}, bins={self.bins}, min_count={self.min_count}, floor={self.floor}, fitted={self.sources is not None})"
+    def __repr__(self):
+        return (f"Calibrator(rule={self.rule!r}, bins={self.bins}, min_count={self.min_count}, floor={self.floor}, "
+                f"fitted={self.sources is not None})")
 
 # %% ../nbs/07_calibrate.ipynb #f6d5bbf1
-def _bin_ids(self, key, n: int) -> np.ndarray:
+@patch
+def _bin_ids(self: Calibrator, key, n: int) -> np.ndarray:
     "Per-row bin id under this calibrator's rule (0 for raw/global)."
     if self.rule in ("raw", "global"): return np.zeros(n, np.int64)
-    if key is None: raise ValueError(f"rule {self.rule!r} needs key= ({'rel_time' if self.rule == 'temporal' else 'V_target'} per row)")
+    if key is None:
+        raise ValueError(f"rule {self.rule!r} needs key= ({'rel_time' if self.rule == 'temporal' else 'V_target'} per row)")
     if len(key) != n: raise ValueError(f"key has {len(key)} rows, expected {n}")
     return temporal_bins(key, self.bins) if self.rule == "temporal" else value_bins(key, self.bins)
 
-Calibrator._bin_ids = _bin_ids
-
 # %% ../nbs/07_calibrate.ipynb #39dd6a9d
-def _fit_groups(self, u: np.ndarray, g: np.ndarray):
+@patch
+def _fit_groups(self: Calibrator, u: np.ndarray, g: np.ndarray):
     "Freeze location and scale per (source, bin) cell from raw advantages `u` and cell ids `g`."
     S, B = len(self.sources), self.bins
     cnt, mu, ss = group_stats(u, g, S * B)
     cnt_s, mu_s, ss_s = merge_stats(cnt, mu, ss, B)
     sd, sd_s = np.sqrt(ss / np.maximum(cnt, 1)), np.sqrt(ss_s / np.maximum(cnt_s, 1))
-    if self.rule != "raw" and ((sd_s == 0) & (cnt_s > 0)).any():
-        raise ValueError(f"source {self.sources[int(np.flatnonzero((sd_s == 0) & (cnt_s > 0))[0])]!r} has zero advantage variance; it cannot be normalized")
+    flat = (sd_s == 0) & (cnt_s > 0)
+    if self.rule != "raw" and flat.any():
+        raise ValueError(f"source {self.sources[int(np.flatnonzero(flat)[0])]!r} has zero advantage variance; it cannot be normalized")
     sd_s = np.where(cnt_s > 0, sd_s, 1.0)                  # unused categories: placeholders, dropped by _drop_unused
     src = np.repeat(np.arange(S), B)
     small = cnt < self.min_count
     raw_scale = np.where(small, sd_s[src], sd)
     self.mu, self.scale = np.where(small, mu_s[src], mu), np.maximum(raw_scale, self.floor * sd_s[src])
-    self.stats = pd.DataFrame({"source": np.array(self.sources, object)[src], "bin": np.tile(np.arange(B), S), "count": cnt.astype(np.int64),
-                               "mean": mu, "std": sd, "fallback": small, "floored": raw_scale < self.floor * sd_s[src],
-                               "loc": self.mu, "scale": self.scale})
+    self.stats = pd.DataFrame({"source": np.array(self.sources, object)[src], "bin": np.tile(np.arange(B), S),
+                               "count": cnt.astype(np.int64), "mean": mu, "std": sd, "fallback": small,
+                               "floored": raw_scale < self.floor * sd_s[src], "loc": self.mu, "scale": self.scale})
     self.source_stats = pd.DataFrame({"source": self.sources, "count": cnt_s.astype(np.int64), "mean": mu_s, "std": sd_s})
     return self
 
-def _drop_unused(self):
+@patch
+def _drop_unused(self: Calibrator):
     "Forget sources (categories) that no fitted row had."
     used = (self.source_stats["count"] > 0).to_numpy()
     if used.all(): return self
@@ -132,35 +135,35 @@ def _drop_unused(self):
     self.source_stats = self.source_stats[used].reset_index(drop=True)
     return self
 
-Calibrator._fit_groups, Calibrator._drop_unused = _fit_groups, _drop_unused
-
 # %% ../nbs/07_calibrate.ipynb #0b847311
-def fit(self, u, source, key=None):
+@patch
+def fit(self: Calibrator, u, source, key=None):
     "Compute and freeze per-source (and per-bin) statistics of raw advantages `u`."
-    u = _finite("u", u)
+    u = as_1d("u", u, dtype=np.float64)
     n = len(u)
     if n == 0: raise ValueError("u is empty: nothing to fit")
     s, self.sources = _codes(source, n)
     return self._fit_groups(u, s * self.bins + self._bin_ids(key, n))._drop_unused()
 
-Calibrator.fit = fit
-
 # %% ../nbs/07_calibrate.ipynb #1c89abcf
-def _apply(self, u: np.ndarray, g: np.ndarray) -> np.ndarray:
+@patch
+def _apply(self: Calibrator, u: np.ndarray, g: np.ndarray) -> np.ndarray:
     "z = (u - loc[g]) / scale[g] (Raw: a copy of u)."
     return u.copy() if self.rule == "raw" else (u - self.mu[g]) / self.scale[g]
 
-def transform(self, u, source, key=None) -> np.ndarray:
+@patch
+def transform(self: Calibrator, u, source, key=None) -> np.ndarray:
     "Calibrated advantages z with the frozen statistics (Raw returns `u` unchanged)."
     if self.sources is None: raise ValueError("Calibrator is not fitted: call fit() or load() first")
-    u = _finite("u", u)
+    u = as_1d("u", u, dtype=np.float64)
     n = len(u)
     s, _ = _codes(source, n, self.sources)
     return self._apply(u, s * self.bins + self._bin_ids(key, n))
 
-def fit_transform(self, u, source, key=None) -> np.ndarray:
+@patch
+def fit_transform(self: Calibrator, u, source, key=None) -> np.ndarray:
     "`fit` then `transform` on the same data (group ids computed once)."
-    u = _finite("u", u)
+    u = as_1d("u", u, dtype=np.float64)
     n = len(u)
     if n == 0: raise ValueError("u is empty: nothing to fit")
     s, self.sources = _codes(source, n)
@@ -169,35 +172,33 @@ def fit_transform(self, u, source, key=None) -> np.ndarray:
     self._drop_unused()
     return z
 
-Calibrator._apply, Calibrator.transform, Calibrator.fit_transform = _apply, transform, fit_transform
-
 # %% ../nbs/07_calibrate.ipynb #889260e4
-def to_dict(self) -> dict:
+@patch
+def to_dict(self: Calibrator) -> dict:
     "The configuration and frozen statistics as plain JSON-able data."
     if self.sources is None: raise ValueError("Calibrator is not fitted: nothing to save")
-    return {"format": "advguide.Calibrator/1", "rule": self.rule, "bins": self.bins, "min_count": self.min_count, "floor": self.floor,
-            "sources": self.sources, "loc": self.mu.tolist(), "scale": self.scale.tolist(),
+    return {"format": "advguide.Calibrator/1", "rule": self.rule, "bins": self.bins, "min_count": self.min_count,
+            "floor": self.floor, "sources": self.sources, "loc": self.mu.tolist(), "scale": self.scale.tolist(),
             "stats": self.stats.to_dict(orient="list"), "source_stats": self.source_stats.to_dict(orient="list")}
 
-def save(self, path) -> Path:
+@patch
+def save(self: Calibrator, path) -> Path:
     "Write the fitted calibrator to `path` as JSON, atomically."
     with atomic_path(path) as tmp: tmp.write_text(json.dumps(self.to_dict()))
     return Path(path)
 
-Calibrator.to_dict, Calibrator.save = to_dict, save
-
 # %% ../nbs/07_calibrate.ipynb #48f01c40
 def from_dict(d: dict) -> Calibrator:
     "A fitted `Calibrator` from `Calibrator.to_dict` output."
-    if d.get("format") != "advguide.Calibrator/1": raise ValueError(f"not a saved advguide Calibrator (format {d.get('format')!r})")
+    if d.get("format") != "advguide.Calibrator/1":
+        raise ValueError(f"not a saved advguide Calibrator (format {d.get('format')!r})")
     cal = Calibrator(d["rule"], d["bins"], d["min_count"], d["floor"])
     cal.sources, cal.mu, cal.scale = list(d["sources"]), np.array(d["loc"]), np.array(d["scale"])
     if len(cal.mu) != len(cal.sources) * cal.bins: raise ValueError("saved calibrator is inconsistent: loc has the wrong length")
     cal.stats, cal.source_stats = pd.DataFrame(d["stats"]), pd.DataFrame(d["source_stats"])
     return cal
 
-def load(path) -> Calibrator:
-    "Load a calibrator written by `Calibrator.save`."
+@patch(cls_method=True)
+def load(cls: Calibrator, path) -> Calibrator:
+    "Load a calibrator written by `Calibrator.save`: `Calibrator.load(path)`."
     return from_dict(json.loads(Path(path).read_text()))
-
-Calibrator.load = staticmethod(load)

@@ -4,7 +4,7 @@
 
 # %% ../nbs/00_data.ipynb #008b1a54
 from __future__ import annotations
-import json, os
+import json
 from pathlib import Path
 import numpy as np
 import pandas as pd
@@ -185,7 +185,8 @@ def _read_for_chunks(root, source_col, success_col, human_col, subtask_col, extr
     if "task_index" in have: want["task_index"] = "task_index"
     need_src = source is None and (table is None or "source" not in table.columns)
     if need_src and source_col not in have:
-        raise DatasetError(f"{root}: missing column {source_col!r} and no source label given; pass source='demo'|'rollout'|'takeover' or an episodes table")
+        raise DatasetError(f"{root}: missing column {source_col!r} and no source label given; "
+                           "pass source='demo'|'rollout'|'takeover' or an episodes table")
     for key, col in (("source", source_col if need_src else None), ("success", success_col if success is None else None),
                      ("human", human_col), ("subtask", subtask_col)):
         if col is not None and col in have: want[key] = col

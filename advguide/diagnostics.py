@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 from .bootstrap import CI, bootstrap_mean
+from .core import as_1d
 
 # %% auto #0
 __all__ = ['Diagnostic', 'takeover_events', 'r_int', 'segment_windows', 'segment_means', 'r_prog', 'eta_squared']
@@ -28,13 +29,6 @@ class Diagnostic:
 def _score(hi: np.ndarray, lo: np.ndarray) -> np.ndarray:
     "1 where hi > lo, 1/2 on ties, 0 otherwise."
     return (hi > lo) + 0.5 * (hi == lo)
-
-def _adv(adv, n: int | None, name: str = "adv") -> np.ndarray:
-    a = np.asarray(adv, dtype=np.float64)
-    if a.ndim != 1: raise ValueError(f"{name} must be 1-D, got shape {a.shape}")
-    if n is not None and len(a) != n: raise ValueError(f"{name} has {len(a)} rows, the chunk table has {n}")
-    if not np.isfinite(a).all(): raise ValueError(f"{name} has NaN or inf at row {int(np.flatnonzero(~np.isfinite(a))[0])}")
-    return a
 
 # %% ../nbs/06_diagnostics.ipynb #718a612e
 def takeover_events(table: pd.DataFrame) -> pd.DataFrame:
@@ -66,7 +60,7 @@ def r_int(adv,  # advantage per chunk-table row
           method: str = "bca",  # CI method for `ci.low/high`
          ) -> Diagnostic:
     "R_int: fraction of takeover events whose takeover window has the higher mean advantage."
-    a = _adv(adv, len(table))
+    a = as_1d("adv", adv, len(table), dtype=np.float64, of="the chunk table has")
     ev = takeover_events(table)
     skipped = int((ev.w == 0).sum())
     ev = ev[ev.w > 0].reset_index(drop=True)
@@ -75,7 +69,9 @@ def r_int(adv,  # advantage per chunk-table row
     ev["policy_start"] = r - w
     ev["takeover_mean"], ev["policy_mean"] = _window_means(a, r, r + w), _window_means(a, r - w, r)
     ev["score"] = _score(ev.takeover_mean.to_numpy(), ev.policy_mean.to_numpy())
-    c = bootstrap_mean(ev.score, n_boot, level, method, cluster=ev.episode if cluster else None, seed=seed) if ci and len(ev) > 1 else None
+    c = None
+    if ci and len(ev) > 1:
+        c = bootstrap_mean(ev.score, n_boot, level, method, cluster=ev.episode if cluster else None, seed=seed)
     return Diagnostic(float(ev.score.mean()), c, ev, skipped, {"events": len(ev), "skipped_w0": skipped})
 
 # %% ../nbs/06_diagnostics.ipynb #92a33b8b
@@ -115,10 +111,12 @@ def _nearest(q: np.ndarray, c: np.ndarray, q_ep: np.ndarray, c_ep: np.ndarray, b
 def _match(segments: pd.DataFrame, emb: np.ndarray, seg_adv: np.ndarray):
     "Nearest-advancing pairs per sub-task: (pair table, per-sub-task counts)."
     pairs, per = [], []
+    eps = segments.episode.to_numpy()
     for k, g in segments.groupby("subtask"):
         st, ad = g.index[g.status == "stalled"].to_numpy(), g.index[g.status == "advancing"].to_numpy()
         if len(st) == 0: continue
-        j, d = _nearest(emb[st], emb[ad], segments.episode.to_numpy()[st], segments.episode.to_numpy()[ad]) if len(ad) else (np.full(len(st), -1), np.full(len(st), np.inf))
+        if len(ad): j, d = _nearest(emb[st], emb[ad], eps[st], eps[ad])
+        else: j, d = np.full(len(st), -1), np.full(len(st), np.inf)
         ok = j >= 0
         per.append({"subtask": k, "stalled": len(st), "advancing": len(ad), "unmatched": int((~ok).sum())})
         pairs.append(pd.DataFrame({"subtask": k, "stalled_seg": st[ok], "advancing_seg": ad[j[ok]], "dist": d[ok]}))
@@ -141,11 +139,13 @@ def r_prog(adv,  # advantage per chunk-table row
     seg = pd.DataFrame(segments).reset_index(drop=True)
     for c in ("episode", "subtask", "status", "row_start", "row_end"):
         if c not in seg.columns: raise ValueError(f"segments: missing column {c!r}")
-    a = _adv(adv, None)
-    if len(seg) and seg.row_end.max() >= len(a): raise ValueError(f"adv has {len(a)} rows but segments reach row {seg.row_end.max()}")
+    a = as_1d("adv", adv, dtype=np.float64)
+    if len(seg) and seg.row_end.max() >= len(a):
+        raise ValueError(f"adv has {len(a)} rows but segments reach row {seg.row_end.max()}")
     emb = np.asarray(embeddings, dtype=np.float64).reshape(len(embeddings), -1)
     if len(emb) != len(seg): raise ValueError(f"embeddings has {len(emb)} rows, segments has {len(seg)}")
-    if not np.isfinite(emb).all(): raise ValueError(f"embeddings have NaN or inf (segment {int(np.flatnonzero(~np.isfinite(emb).all(1))[0])})")
+    if not np.isfinite(emb).all():
+        raise ValueError(f"embeddings have NaN or inf (segment {int(np.flatnonzero(~np.isfinite(emb).all(1))[0])})")
     if not (seg.status == "stalled").any(): raise ValueError("r_prog: no stalled segment to compare")
     pt, per = _match(seg, emb, segment_means(a, seg, n_windows))
     if pt.empty: raise ValueError("r_prog: no stalled segment has an advancing match from another trajectory")
@@ -166,12 +166,9 @@ def r_prog(adv,  # advantage per chunk-table row
 # %% ../nbs/06_diagnostics.ipynb #5903d934
 def _groups(z, subtask) -> tuple[np.ndarray, np.ndarray, int]:
     "Checked z (float) and group ids (subtask + 1, so unknown = 0), and the number of unknown rows."
-    zz = np.asarray(z, dtype=np.float64)
+    zz = as_1d("z", z, dtype=np.float64)
     g = np.asarray(subtask)
-    if zz.ndim != 1: raise ValueError(f"z must be 1-D, got shape {zz.shape}")
     if len(g) != len(zz): raise ValueError(f"subtask has {len(g)} rows, z has {len(zz)}")
-    if not np.isfinite(zz.sum()) and not np.isfinite(zz).all():
-        raise ValueError(f"z has NaN or inf at row {int(np.flatnonzero(~np.isfinite(zz))[0])}")
     if g.dtype.kind not in "iu": raise ValueError(f"subtask must hold integer ids (-1 = unknown), got dtype {g.dtype}")
     if len(g) and g.min() < -1: raise ValueError(f"subtask ids must be >= -1 (-1 = unknown); found {g.min()}")
     g = (g + 1).astype(np.intp)

@@ -6,44 +6,35 @@
 from __future__ import annotations
 import numpy as np
 import pandas as pd
-from .advantage import _is_torch
+from .core import as_1d, is_torch
 
 # %% auto #0
 __all__ = ['CONDITIONS', 'dagger_weights', 'advantage_weights', 'filter_weights', 'batch_weights', 'weighted_loss',
            'dist_weighted_loss', 'effective_sample_size', 'weight_mass', 'exposure']
 
-# %% ../nbs/08_weights.ipynb #a703726c
-def _check(name: str, x):
-    "Raise ValueError unless `x` is 1-D and finite (host check; used by the numpy entry points)."
-    a = x.detach().cpu().numpy() if _is_torch(x) else np.asarray(x)
-    if a.ndim != 1: raise ValueError(f"{name} must be 1-D, got shape {a.shape}")
-    if a.dtype.kind == "f" and not np.isfinite(a).all():
-        raise ValueError(f"{name} has NaN or inf at row {int(np.flatnonzero(~np.isfinite(a))[0])}")
-    return a
-
 # %% ../nbs/08_weights.ipynb #0a8d7f72
 def dagger_weights(human):
     "DAgger weights: 1.0 for human-executed samples, 0.0 for autonomous ones."
-    if _is_torch(human):
+    if is_torch(human):
         import torch
         return human.to(torch.float32)
-    h = _check("human", human)
+    h = as_1d("human", human)
     if h.dtype != bool and not np.isin(h, [0, 1]).all(): raise ValueError("human must be boolean (0/1)")
     return h.astype(np.float64)
 
 def advantage_weights(z, beta: float = 1.0, clip: float = 2.0):
     "AWR-style weights exp(clip(beta z, -c, c))."
     if not clip >= 0: raise ValueError(f"clip must be >= 0, got {clip!r}")
-    if _is_torch(z): return (beta * z).clamp(-clip, clip).exp()
-    return np.exp(np.clip(beta * _check("z", z), -clip, clip))
+    if is_torch(z): return (beta * z).clamp(-clip, clip).exp()
+    return np.exp(np.clip(beta * as_1d("z", z), -clip, clip))
 
 def filter_weights(z, q: float = 0.5):
     "Hard filter: 1 where z is strictly above the batch q-quantile, else 0."
     if not 0 <= q <= 1: raise ValueError(f"q must be in [0, 1], got {q!r}")
-    if _is_torch(z):
+    if is_torch(z):
         import torch
         return (z > torch.quantile(z.float(), q)).float()
-    a = _check("z", z)
+    a = as_1d("z", z)
     if len(a) == 0: raise ValueError("z is empty: the batch quantile is undefined")
     return (a > np.quantile(a, q)).astype(np.float64)
 
@@ -58,18 +49,18 @@ def batch_weights(condition: str, z=None, human=None, beta: float = 1.0, clip: f
     if condition == "sft":
         ref = z if z is not None else human
         if ref is None: raise ValueError("condition 'sft' needs z= or human= to know the batch size")
-        return ref.new_ones(ref.shape).float() if _is_torch(ref) else np.ones(len(ref))
+        return ref.new_ones(ref.shape).float() if is_torch(ref) else np.ones(len(ref))
     if condition == "dagger": return dagger_weights(human)
     return advantage_weights(z, beta, clip) if condition == "weight" else filter_weights(z, q)
 
 # %% ../nbs/08_weights.ipynb #a016bf0b
 def weighted_loss(losses, w):
     "Eq. 5: sum(w * loss) / sum(w); numpy input with sum(w) = 0 is an error, torch input gives 0 (skip the step)."
-    if _is_torch(losses) or _is_torch(w):
+    if is_torch(losses) or is_torch(w):
         import torch
         num, den = (w * losses).sum(), w.sum()
         return num / den.clamp_min(torch.finfo(den.dtype).tiny)
-    l, ww = _check("losses", losses), _check("w", w)
+    l, ww = as_1d("losses", losses), as_1d("w", w)
     if len(l) != len(ww): raise ValueError(f"w has {len(ww)} rows, losses has {len(l)}")
     if (ww < 0).any(): raise ValueError(f"w has a negative weight at row {int(np.flatnonzero(ww < 0)[0])}")
     if ww.sum() <= 0: raise ValueError("the weights of this batch sum to 0: the weighted objective is undefined (skip the batch)")
@@ -87,21 +78,21 @@ def dist_weighted_loss(losses, w):
 # %% ../nbs/08_weights.ipynb #695ae4ea
 def effective_sample_size(w) -> float:
     "Kish effective sample size (sum w)^2 / sum w^2 (0 when all weights are 0)."
-    a = _check("w", w).astype(np.float64)
+    a = as_1d("w", w).astype(np.float64)
     if (a < 0).any(): raise ValueError("w has negative weights")
     s2 = (a * a).sum()
     return float(a.sum() ** 2 / s2) if s2 > 0 else 0.0
 
 def weight_mass(w, source) -> pd.Series:
     "Share of the total weight per source (sums to 1)."
-    a = _check("w", w).astype(np.float64)
+    a = as_1d("w", w).astype(np.float64)
     if len(source) != len(a): raise ValueError(f"source has {len(source)} rows, w has {len(a)}")
     if a.sum() <= 0: raise ValueError("the weights sum to 0: no weight mass to share")
     return pd.Series(a).groupby(np.asarray(source), observed=True).sum() / a.sum()
 
 def exposure(w, source) -> dict:
     "Exposure summary of one weighting: mean, max, ESS, ESS fraction, and weight mass per source."
-    a = _check("w", w)
+    a = as_1d("w", w)
     ess = effective_sample_size(a)
     return {"mean": float(a.mean()), "max": float(a.max()), "ess": ess, "ess_frac": ess / len(a),
             **{f"mass_{k}": v for k, v in weight_mass(a, source).items()}}

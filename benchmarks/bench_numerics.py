@@ -6,7 +6,7 @@
 
     python benchmarks/bench_numerics.py [--rows 10000000] [--anova-rows 1000000]
 """
-import argparse, time, warnings
+import argparse, time
 import numpy as np
 import pandas as pd
 from advguide.advantage import nstep_td
@@ -81,7 +81,8 @@ def main(rows, anova_rows):
     t_cal, z = best(lambda: Calibrator("value").fit_transform(adv, T["src"], T["vt"]))
     t_pd, z_pd = best(lambda: pandas_value_calibration(adv, T["src"], T["vt"]), k=1)
     assert np.allclose(z, z_pd, atol=1e-9)
-    print(f"Calibrator value fit+transform: {t_cal:.3f} s (target < 0.5 s); pandas groupby.transform {t_pd:.2f} s; ratio {t_pd/t_cal:.1f}x (target >= 10x)")
+    print(f"Calibrator value fit+transform: {t_cal:.3f} s (target < 0.5 s); pandas groupby.transform {t_pd:.2f} s; "
+          f"ratio {t_pd/t_cal:.1f}x (target >= 10x)")
     # eta squared
     t_eta, e = best(lambda: eta_squared(z, T["sub"]))
     import statsmodels.formula.api as smf

@@ -21,11 +21,16 @@ class ChatEndpoint:
                     "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2}}
                 data = json.dumps(out).encode()
                 try:
-                    self.send_response(status); self.send_header("Content-Type", "application/json")
-                    self.send_header("Content-Length", str(len(data))); self.end_headers(); self.wfile.write(data)
+                    self.send_response(status)
+                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Length", str(len(data)))
+                    self.end_headers()
+                    self.wfile.write(data)
                 except (BrokenPipeError, ConnectionResetError): pass      # the client gave up (a timeout test)
         self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), H)
         self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
         threading.Thread(target=self.httpd.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True).start()
 
-    def close(self): self.httpd.shutdown(); self.httpd.server_close()
+    def close(self):
+        self.httpd.shutdown()
+        self.httpd.server_close()

@@ -2,7 +2,6 @@
 import subprocess, sys
 from pathlib import Path
 import numpy as np
-import pandas as pd
 from advguide.data import TABLE_COLUMNS, SOURCES, load_chunks, example_root, tour
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -4,7 +4,7 @@ import pandas as pd
 import pytest
 from advguide.synth import SynthConfig, make_synth_frames, load_synth
 from advguide.segment import segments_from_stages, segments_from_csv, segments_frame
-from advguide.diagnostics import r_int, r_prog, takeover_events, segment_means
+from advguide.diagnostics import r_int, r_prog, takeover_events
 
 @pytest.fixture(scope="module")
 def synth(tmp_path_factory):
@@ -49,7 +49,8 @@ def test_percentile_rule_drops_far_pairs(synth):
     full, tight = r_prog(o_prog, segs, emb, pct=100, ci=False), r_prog(o_prog, segs, emb, pct=50, ci=False)
     assert tight.info["dropped_beyond_pct"] > 0 and len(tight.units) == len(full.units) - tight.info["dropped_beyond_pct"]
     assert tight.units.dist.max() <= tight.info["threshold"] < full.units.dist.max()
-    assert set(map(tuple, tight.units[["stalled_seg", "advancing_seg"]].values)) <= set(map(tuple, full.units[["stalled_seg", "advancing_seg"]].values))
+    pairs = ["stalled_seg", "advancing_seg"]
+    assert set(map(tuple, tight.units[pairs].values)) <= set(map(tuple, full.units[pairs].values))
 
 def test_window_shrinking_rule_and_skips():
     tab = pd.DataFrame({"episode": [0] * 6, "source": ["takeover"] * 6, "human": [True, False, True, True, True, False]})
@@ -75,14 +76,16 @@ def test_bad_inputs(synth):
     tab, segs, emb = synth
     with pytest.raises(ValueError, match="the chunk table has"): r_int(np.zeros(len(tab) - 1), tab)
     with pytest.raises(ValueError, match="no takeover event"): r_int(np.zeros(len(tab)), tab.assign(human=False))
-    with pytest.raises(ValueError, match="embeddings have NaN"): r_prog(np.zeros(len(tab)), segs, np.where(np.arange(emb.size).reshape(emb.shape) == 5, np.nan, emb))
+    bad = np.where(np.arange(emb.size).reshape(emb.shape) == 5, np.nan, emb)
+    with pytest.raises(ValueError, match="embeddings have NaN"): r_prog(np.zeros(len(tab)), segs, bad)
     with pytest.raises(ValueError, match="embeddings has 3 rows"): r_prog(np.zeros(len(tab)), segs, emb[:3])
     with pytest.raises(ValueError, match="adv has NaN"): r_int(np.full(len(tab), np.nan), tab)
 
 def test_segments_from_csv(tmp_path):
     tab = pd.DataFrame({"episode": np.repeat([0, 1], 4), "t": np.tile(np.arange(4), 2), "success": np.repeat([True, False], 4)})
     p = tmp_path / "ann.csv"
-    pd.DataFrame({"episode": [0, 0, 1, 1], "subtask": [0, 1, 0, 1], "start": [0, 2, 0, 1], "end": [1, 3, 0, 3], "completed": [1, 1, 1, 0]}).to_csv(p, index=False)
+    pd.DataFrame({"episode": [0, 0, 1, 1], "subtask": [0, 1, 0, 1], "start": [0, 2, 0, 1], "end": [1, 3, 0, 3],
+                  "completed": [1, 1, 1, 0]}).to_csv(p, index=False)
     s = segments_from_csv(p, tab)
     assert s.status.tolist() == ["advancing", "advancing", "advancing", "stalled"] and s.row_start.tolist() == [0, 2, 4, 5]
     pd.DataFrame({"episode": [5], "subtask": [0], "start": [0], "end": [0], "status": ["advancing"]}).to_csv(p, index=False)

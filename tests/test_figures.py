@@ -111,17 +111,22 @@ def fake_sim(d: Path, n_trials: int = 6) -> dict:
     "Tiny CSVs in the data/sim schema under `d` (rq1, eta2, trials, ablation); returns their paths."
     d.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(0)
-    rq1 = pd.DataFrame([dict(task=t, critic=c, advantage=a, diagnostic=g, value=v, low=v - 0.05, high=v + 0.05, ci="bca", n_boot=500, units=40 + 10 * i, skipped=0)
-                        for i, t in enumerate(SIM_TASKS) for g in ("R_int", "R_prog", "GT") for (c, a), v in zip(CONFIGS, rng.uniform(0.55, 0.9, 7).round(3))])
-    eta2 = pd.DataFrame([dict(calibration=c, task=t, eta2=round(0.1 / (k + 1) + 0.01 * i, 4)) for i, t in enumerate(SIM_TASKS) for k, c in enumerate(CALIBRATIONS)])
+    rq1 = pd.DataFrame([dict(task=t, critic=c, advantage=a, diagnostic=g, value=v, low=v - 0.05, high=v + 0.05, ci="bca", n_boot=500,
+                             units=40 + 10 * i, skipped=0)
+                        for i, t in enumerate(SIM_TASKS) for g in ("R_int", "R_prog", "GT")
+                        for (c, a), v in zip(CONFIGS, rng.uniform(0.55, 0.9, 7).round(3))])
+    eta2 = pd.DataFrame([dict(calibration=c, task=t, eta2=round(0.1 / (k + 1) + 0.01 * i, 4))
+                         for i, t in enumerate(SIM_TASKS) for k, c in enumerate(CALIBRATIONS)])
     k = rng.integers(0, 5, len(SIM_TASKS) * len(SIM_CONDITIONS) * n_trials)
     trials = pd.DataFrame([dict(task=t, condition=c, trial=i + 1, init_id=i) for t in SIM_TASKS for c in SIM_CONDITIONS for i in range(n_trials)])
     trials = trials.assign(completed=k, n_subtasks=4, success=k == 4, termination=np.where(k == 4, "success", "timeout"),
                            failure=np.where(k == 4, "", "drop"), steps=100, intervention_frac=0.0)
     kind = dict(zip(ABLATIONS, ["construction"] * 3 + ["reference"] + ["calibration"] * 2))
     abl = pd.DataFrame([dict(task=t, condition=c, kind=kind[c], critic=c.split(" · ")[1].split()[0] if kind[c] == "construction" else "IQL",
-                             advantage="Q-V" if kind[c] == "construction" else "n-step TD", calibration=c.split(" · ")[1] if kind[c] == "calibration" else "Value",
-                             R_int=0.6 + 0.02 * i, R_prog=0.8 + 0.01 * i + 0.05 * j, eta2=0.02 * (i + 1) + 0.01 * j) for j, t in enumerate(SIM_TASKS) for i, c in enumerate(ABLATIONS)])
+                             advantage="Q-V" if kind[c] == "construction" else "n-step TD",
+                             calibration=c.split(" · ")[1] if kind[c] == "calibration" else "Value",
+                             R_int=0.6 + 0.02 * i, R_prog=0.8 + 0.01 * i + 0.05 * j, eta2=0.02 * (i + 1) + 0.01 * j)
+                        for j, t in enumerate(SIM_TASKS) for i, c in enumerate(ABLATIONS)])
     out = {n: d / f"{n}.csv" for n in ("rq1", "eta2", "trials", "ablation")}
     for n, f in (("rq1", rq1), ("eta2", eta2), ("trials", trials), ("ablation", abl)): f.to_csv(out[n], index=False)
     return out
@@ -213,13 +218,16 @@ def test_ablation_without_the_study(tmp_path):
 
 def test_runner_plans_the_sim_renderings(tmp_path):
     fake_sim(tmp_path)
-    run = lambda *a: subprocess.run([sys.executable, ".ci/figures.py", "--dry-run", "--sim-dir", str(tmp_path), *a], cwd=ROOT, capture_output=True, text=True, check=True)
+    def run(*a): return subprocess.run([sys.executable, ".ci/figures.py", "--dry-run", "--sim-dir", str(tmp_path), *a],
+                                       cwd=ROOT, capture_output=True, text=True, check=True)
     out = run("-p", "n_boot", "500").stdout.splitlines()
     assert len(out) == len(NOTEBOOKS) + 4 and all("'n_boot': 500" in l for l in out)
     sim = {l.split()[0]: l for l in out if "_runs/sim_" in l}
     assert sorted(sim) == sorted(f"nbs/figures/{n}.ipynb" for n in ("rq1_diagnostics", "table2_eta2", "table3_policy", "ablation"))
-    assert f"'results_csv': '{tmp_path / 'rq1.csv'}'" in sim["nbs/figures/rq1_diagnostics.ipynb"] and "'name': 'sim_rq1_diagnostics'" in sim["nbs/figures/rq1_diagnostics.ipynb"]
-    assert "'pipeline_name': 'sim_table2_eta2'" in sim["nbs/figures/table2_eta2.ipynb"] and "'name': 'sim_table3_policy'" in sim["nbs/figures/table3_policy.ipynb"]
+    rq1 = sim["nbs/figures/rq1_diagnostics.ipynb"]
+    assert f"'results_csv': '{tmp_path / 'rq1.csv'}'" in rq1 and "'name': 'sim_rq1_diagnostics'" in rq1
+    assert "'pipeline_name': 'sim_table2_eta2'" in sim["nbs/figures/table2_eta2.ipynb"]
+    assert "'name': 'sim_table3_policy'" in sim["nbs/figures/table3_policy.ipynb"]
     (tmp_path / "eta2.csv").unlink()
     r = run("--only", "table2_eta2", "table3_policy")
     assert len(r.stdout.splitlines()) == 3 and "skipped, no" in r.stderr and "eta2.csv" in r.stderr
@@ -229,8 +237,8 @@ def test_runner_plans_the_sim_renderings(tmp_path):
     assert len(run("-p", "seed", "0", "1", "--only", "table3_policy").stdout.splitlines()) == 2   # a sweep: no sim renderings
 
 def test_runner_plans_a_sweep():
-    out = subprocess.run([sys.executable, ".ci/figures.py", "--dry-run", "--only", "rq1_diagnostics", "-p", "n_boot", "2000", "-p", "seed", "0", "1", "2"],
-                         cwd=ROOT, capture_output=True, text=True, check=True).stdout.splitlines()
+    cmd = [sys.executable, ".ci/figures.py", "--dry-run", "--only", "rq1_diagnostics", "-p", "n_boot", "2000", "-p", "seed", "0", "1", "2"]
+    out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=True).stdout.splitlines()
     assert len(out) == 3 and all("'n_boot': 2000" in l for l in out)
     assert [l.split("'seed': ")[1][0] for l in out] == ["0", "1", "2"]
     assert len({l.split(" -> ")[1] for l in out}) == 3 and all("figures/_runs/rq1_diagnostics/seed-" in l for l in out)
@@ -244,5 +252,6 @@ def test_runner_fails_loudly(tmp_path):
     assert r.returncode == 1 and "no notebook 'nope'" in r.stderr
 
 def test_figures_module_imports_without_torch():
-    out = subprocess.run([sys.executable, "-c", "import sys, advguide.figures; print('torch' in sys.modules)"], capture_output=True, text=True, check=True)
+    out = subprocess.run([sys.executable, "-c", "import sys, advguide.figures; print('torch' in sys.modules)"],
+                         capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

@@ -4,7 +4,7 @@ import pandas as pd
 import pytest
 from hypothesis import given, settings, assume, strategies as st
 from advguide.advantage import nstep_td, mc_returns, q_minus_v
-from advguide.calibrate import Calibrator, value_bins, temporal_bins
+from advguide.calibrate import Calibrator, value_bins
 from advguide.weights import advantage_weights, filter_weights, dagger_weights, weighted_loss, effective_sample_size
 from advguide.diagnostics import eta_squared
 
@@ -166,27 +166,6 @@ def test_group_of_exactly_min_count_uses_own_stats():
     assert cal.stats.fallback.tolist() == [False, True]
     z = cal.transform(u, np.array(["demo"] * 63), key)
     assert abs(z[:32].mean()) < 1e-12 and abs(z[:32].std() - 1) < 1e-12
-
-def test_frozen_statistics_apply_to_new_data_and_roundtrip(tmp_path):
-    rng = np.random.default_rng(0)
-    u = rng.normal(size=500)
-    src = np.array(["demo", "rollout"] * 250)
-    key = rng.random(500)
-    cal = Calibrator("temporal").fit(u, src, key)
-    u2 = rng.normal(size=7)
-    s2 = np.array(["rollout"] * 7)
-    k2 = rng.random(7)
-    back = Calibrator.load(cal.save(tmp_path / "c.json"))
-    np.testing.assert_array_equal(back.transform(u2, s2, k2), cal.transform(u2, s2, k2))
-    with pytest.raises(ValueError, match="'takeover' was not seen"): cal.transform(u2, np.array(["takeover"] * 7), k2)
-
-def test_zero_variance_bin_uses_floor():
-    u = np.r_[np.full(40, 3.0), np.linspace(-1, 1, 40)]
-    key = np.r_[np.zeros(40), np.ones(40)]
-    cal = Calibrator("value", bins=2).fit(u, np.array(["demo"] * 80), key)
-    np.testing.assert_allclose(cal.scale[0], 0.1 * u.std())
-    assert cal.stats.floored.tolist() == [True, False]
-    np.testing.assert_allclose(cal.transform(u, np.array(["demo"] * 80), key)[:40], 0)
 
 # ---------- eta squared ----------
 

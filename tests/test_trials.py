@@ -11,7 +11,8 @@ from advguide.trials import (CONDITIONS, TASKS, load_trials, wilson, trial_table
 
 def success_records(x, task="PhoneE", condition="Weight"):
     "Success-only records of one cell."
-    return load_trials(pd.DataFrame({"task": task, "condition": condition, "trial": np.arange(len(x)), "success": np.asarray(x, bool)}), success_only=True)
+    df = pd.DataFrame({"task": task, "condition": condition, "trial": np.arange(len(x)), "success": np.asarray(x, bool)})
+    return load_trials(df, success_only=True)
 
 def cell(table, task="PhoneE"):
     return table.set_index("task").loc[task]
@@ -57,7 +58,8 @@ def test_unpaired_contrast_matches_scipy_two_sample_bootstrap():
     a, b = (sim.progress[sim.condition == k].to_numpy() for k in ("Weight", "DAgger"))
     assert c.ci.stat == pytest.approx(a.mean() - b.mean())
     for meth, got in (("percentile", c.ci.percentile), ("BCa", c.ci.bca)):
-        ref = stats.bootstrap((a, b), lambda u, v, axis=-1: u.mean(axis) - v.mean(axis), n_resamples=20_000, method=meth, random_state=0).confidence_interval
+        ref = stats.bootstrap((a, b), lambda u, v, axis=-1: u.mean(axis) - v.mean(axis), n_resamples=20_000, method=meth,
+                              random_state=0).confidence_interval
         assert got == pytest.approx((ref.low, ref.high), abs=0.012), (meth, got, ref)
 
 # ---------- (2) Table III ----------
@@ -103,12 +105,16 @@ def test_valid_records_load(records, tmp_path):
     (lambda d: d.drop(columns="termination"), "missing column 'termination'"),
     (lambda d: d.assign(completed=d.completed.where(d.index != 3, 5)), r"out of range \[0, 1\] at row 3 .*5 / 4"),
     (lambda d: d.assign(completed=d.completed.where(d.index != 5, -1)), r"out of range \[0, 1\] at row 5"),
-    (lambda d: d.assign(n_subtasks=d.n_subtasks.where(d.index != 0, 0), completed=d.completed.where(d.index != 0, 0)), r"out of range \[0, 1\] at row 0"),
+    (lambda d: d.assign(n_subtasks=d.n_subtasks.where(d.index != 0, 0), completed=d.completed.where(d.index != 0, 0)),
+     r"out of range \[0, 1\] at row 0"),
     (lambda d: d.assign(completed=d.completed.astype(float).where(d.index != 1, 1.5)), "completed: 1.5 at row 1 .* not a whole number"),
-    (lambda d: d.assign(success=d.index == 1, termination=np.where(d.index == 1, "success", "failure")), "success must hold exactly when progress == 1: row 0"),
-    (lambda d: d.assign(success=d.success.where(d.index != 7, False), termination=d.termination.where(d.index != 7, "timeout")), "row 7 .* success=False with progress 5 / 5"),
+    (lambda d: d.assign(success=d.index == 1, termination=np.where(d.index == 1, "success", "failure")),
+     "success must hold exactly when progress == 1: row 0"),
+    (lambda d: d.assign(success=d.success.where(d.index != 7, False), termination=d.termination.where(d.index != 7, "timeout")),
+     "row 7 .* success=False with progress 5 / 5"),
     (lambda d: d.assign(condition=d.condition.replace("Weight", "RECAP")), "condition: unknown value 'RECAP' at row 2"),
-    (lambda d: d.assign(trial=d.trial.where(d.index != 3, 1)), r"duplicated \(task, condition, trial\) id \('PhoneE', 'Weight', 1\) at rows \[2, 3\]"),
+    (lambda d: d.assign(trial=d.trial.where(d.index != 3, 1)),
+     r"duplicated \(task, condition, trial\) id \('PhoneE', 'Weight', 1\) at rows \[2, 3\]"),
     (lambda d: d.assign(termination=d.termination.replace("failure", "gave up")), "termination: unknown value 'gave up'"),
     (lambda d: d.assign(termination="failure"), "termination: 'failure' at row 0 .* contradicts success=True"),
     (lambda d: d.assign(task=d.task.where(d.index != 2, None)), "task: missing value at row 2"),
