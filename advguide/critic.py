@@ -4,7 +4,8 @@
 
 # %% ../nbs/03_critic.ipynb #c735d08f
 from __future__ import annotations
-import copy, hashlib, json, os
+import copy
+import json
 from dataclasses import dataclass, asdict
 from pathlib import Path
 import numpy as np
@@ -12,15 +13,16 @@ import pandas as pd
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
+from fastcore.basics import patch
 from .advantage import mc_returns
-from .core import atomic_path
+from .core import atomic_path, wrap_ddp
 from .embed import ChunkFeatures
+from .loop import device_rank, train_loop
 
 # %% auto #0
-__all__ = ['METHODS', 'MPI_ENV', 'CriticConfig', 'paper_config', 'Standardize', 'ValueNet', 'expectile_loss', 'td_loss',
-           'mc_loss', 'CriticData', 'LinearGaussianSampler', 'Critic', 'update', 'save_checkpoint', 'load_checkpoint',
-           'launcher_env', 'train_critic', 'critic_outputs', 'save_outputs', 'load_outputs', 'chain_dataset',
-           'chain_values']
+__all__ = ['METHODS', 'CriticConfig', 'paper_config', 'Standardize', 'ValueNet', 'expectile_loss', 'td_loss', 'mc_loss',
+           'CriticData', 'LinearGaussianSampler', 'Critic', 'train_critic', 'critic_outputs', 'save_outputs',
+           'load_outputs', 'chain_dataset', 'chain_values']
 
 # %% ../nbs/03_critic.ipynb #f6f06d4c
 METHODS = ("iql", "sarsa", "aloe", "mc")
@@ -78,7 +80,8 @@ class ValueNet(nn.Module):
         n_cam, n_grp = img.shape[1], (example["act"].shape[1] if with_action else 0)
         if cfg.arch == "mlp":
             din = n_cam * img.shape[2] + st.shape[1] + (n_grp * example["act"].shape[2] if with_action else 0)
-            layers = [nn.Linear(din, cfg.hidden), nn.GELU()] + [m for _ in range(cfg.n_layers - 1) for m in (nn.Linear(cfg.hidden, cfg.hidden), nn.GELU())]
+            layers = [nn.Linear(din, cfg.hidden), nn.GELU()]
+            layers += [m for _ in range(cfg.n_layers - 1) for m in (nn.Linear(cfg.hidden, cfg.hidden), nn.GELU())]
             self.mlp = nn.Sequential(*layers, nn.Linear(cfg.hidden, 1))
             return
         self.cam = nn.Linear(img.shape[2], d)
@@ -168,7 +171,8 @@ class Critic(nn.Module):
     "Q / V networks with EMA targets for one of `METHODS`."
     def __init__(self, cfg: CriticConfig, data: CriticData, sampler=None):
         super().__init__()
-        if cfg.method == "aloe" and sampler is None: raise ValueError("ALOE needs a policy sampler (e.g. LinearGaussianSampler().fit(data, demo_rows))")
+        if cfg.method == "aloe" and sampler is None:
+            raise ValueError("ALOE needs a policy sampler (e.g. LinearGaussianSampler().fit(data, demo_rows))")
         torch.manual_seed(cfg.seed)
         ex = data.batch(torch.arange(min(data.n, 4096), device=data.img.device))
         self.cfg, self.sampler = cfg, sampler
@@ -181,128 +185,78 @@ class Critic(nn.Module):
         self.gen = torch.Generator(device=data.img.device).manual_seed(cfg.seed + 1)   # ALOE's action sampling
         self.act_shape = tuple(data.act.shape[1:])
 
-def _sample(self, img, state, k: int, gen=None) -> torch.Tensor:
-    "k policy-sampled action chunks per observation, in Q's grouped action layout (any sampler returning (B, k, C, A) works)."
+# %% ../nbs/03_critic.ipynb #c7a1b201
+@patch
+def _sample(self: Critic, img, state, k: int, gen=None) -> torch.Tensor:
+    "k policy-sampled action chunks per observation, in Q's grouped action layout (any sampler giving (B, k, C, A))."
     a = self.sampler(img, state, k, self.gen if gen is None else gen)
     return a.reshape(len(img), k, *self.act_shape)
 
-Critic._sample = _sample
-
 # %% ../nbs/03_critic.ipynb #0730d80c
-def _step(self, net, opt, loss):
+@patch
+def _step(self: Critic, net, opt, loss):
     "Backward, clip, optimizer step."
     opt.zero_grad(set_to_none=True)
     loss.backward()
     nn.utils.clip_grad_norm_(net.parameters(), self.cfg.grad_clip)
     opt.step()
 
+@patch
 @torch.no_grad()
-def _ema(self):
+def _ema(self: Critic):
     "Move each target network toward its online network by the EMA rate."
     for tgt, net in ((self.q_target, self.q), (self.v_target, self.v)):
         if tgt is not None: torch._foreach_lerp_(list(tgt.parameters()), list(net.parameters()), self.cfg.ema)
 
-Critic._step, Critic._ema = _step, _ema
-
 # %% ../nbs/03_critic.ipynb #3bc228af
-def update(self, b: dict) -> dict:
-    "One gradient step of Q and/or V on batch `b`; returns the losses."
-    cfg, out = self.cfg, {}
-    if self.q is not None:
-        with torch.no_grad():
-            if cfg.method == "aloe": cont = self.q_target(b["next_img"], b["next_state"], self._sample(b["next_img"], b["next_state"], 1)[:, 0])
-            else: cont = self.v_target(b["next_img"], b["next_state"])
-            y = b["reward"] + cfg.gamma * (1 - b["done"]) * cont                  # Eq. 1
-        lq = td_loss(self.q(b["img"], b["state"], b["act"]), y)
-        self._step(self.q, self.opt_q, lq)
-        out["q_loss"] = lq.item()
-    if self.v is not None:
-        v = self.v(b["img"], b["state"])
-        if cfg.method == "mc": lv = mc_loss(v, b["returns"])
-        else:
-            with torch.no_grad(): q_data = self.q_target(b["img"], b["state"], b["act"])
-            lv = expectile_loss(q_data - v, cfg.tau)
-        self._step(self.v, self.opt_v, lv)
-        out["v_loss"] = lv.item()
+@patch
+@torch.no_grad()
+def _td_target(self: Critic, b: dict) -> torch.Tensor:
+    "Eq. 1's target y = r + γ(1 − d)·V⁻(s'); for ALOE Q⁻(s', â') of an action chunk â' ~ π(·|s')."
+    s_next = (b["next_img"], b["next_state"])
+    if self.cfg.method == "aloe": cont = self.q_target(*s_next, self._sample(*s_next, 1)[:, 0])
+    else: cont = self.v_target(*s_next)
+    return b["reward"] + self.cfg.gamma * (1 - b["done"]) * cont
+
+@patch
+def _update_q(self: Critic, b: dict) -> float:
+    "One step of Q(s, a) toward its TD target (MSE, Eq. 1); returns the loss."
+    y = self._td_target(b)
+    loss = td_loss(self.q(b["img"], b["state"], b["act"]), y)
+    self._step(self.q, self.opt_q, loss)
+    return loss.item()
+
+# %% ../nbs/03_critic.ipynb #c7a1b204
+@patch
+def _update_v(self: Critic, b: dict) -> float:
+    "One step of V(s): τ-expectile of the logged actions' Q⁻(s, a) (IQL, SARSA) or MSE to the MC return; returns the loss."
+    v = self.v(b["img"], b["state"])
+    if self.cfg.method == "mc": loss = mc_loss(v, b["returns"])
+    else: loss = expectile_loss(self._q_logged(b) - v, self.cfg.tau)
+    self._step(self.v, self.opt_v, loss)
+    return loss.item()
+
+@patch
+@torch.no_grad()
+def _q_logged(self: Critic, b: dict) -> torch.Tensor:
+    "Q⁻(s, a) of the logged action chunks (the target network: no gradient)."
+    return self.q_target(b["img"], b["state"], b["act"])
+
+@patch
+def update(self: Critic, b: dict) -> dict:
+    "One gradient step of Q and/or V on batch `b`, then the targets' EMA; returns the losses."
+    out = {}
+    if self.q is not None: out["q_loss"] = self._update_q(b)
+    if self.v is not None: out["v_loss"] = self._update_v(b)
     self._ema()
     return out
 
-Critic.update = update
-
-# %% ../nbs/03_critic.ipynb #fc287533
-def _cfg_key(cfg: CriticConfig) -> str:
-    d = {k: v for k, v in asdict(cfg).items() if k not in ("updates", "checkpoint_every")}
-    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
-
-def save_checkpoint(critic: Critic, path: Path, step: int, gen: torch.Generator, history: list):
-    "Write a resumable checkpoint atomically (every rank's batch generator; rank 0 writes)."
-    rank, world = _rank_world()
-    gens = [gen.get_state()]
-    if world > 1:
-        import torch.distributed as dist
-        gens = [None] * world
-        dist.all_gather_object(gens, gen.get_state())
-    if rank: return
-    state = {"step": step, "cfg_key": _cfg_key(critic.cfg), "cfg": asdict(critic.cfg), "model": critic.state_dict(),
-             "opt_q": critic.opt_q.state_dict() if critic.opt_q else None, "opt_v": critic.opt_v.state_dict() if critic.opt_v else None,
-             "gens": gens, "aloe_gen": critic.gen.get_state(), "history": history, "device": gen.device.type}
-    with atomic_path(path) as tmp: torch.save(state, tmp)
-
-def _gen_device(state: dict) -> str:
-    "The device kind a checkpoint's batch generator ran on (older checkpoints: told by the size of its state, a CPU one's or not)."
-    return state.get("device") or ("cpu" if state["gens"][0].numel() == torch.Generator().get_state().numel() else "cuda")
-
-def load_checkpoint(critic: Critic, path: Path, gen: torch.Generator):
-    "Restore a checkpoint into `critic` and this rank's `gen`; returns (step, history)."
-    rank, world = _rank_world()
-    state = torch.load(path, map_location="cpu", weights_only=False)   # generator states must stay CPU tensors; weights are copied over
-    if state["cfg_key"] != _cfg_key(critic.cfg): raise ValueError(f"{path}: checkpoint was written with another configuration ({state['cfg']})")
-    if len(state["gens"]) != world: raise ValueError(f"{path}: checkpoint was written by {len(state['gens'])} processes, this run has {world}")
-    if (was := _gen_device(state)) != gen.device.type:
-        raise ValueError(f"{path}: checkpoint was written on {was}, this run is on {gen.device.type}: its batch order cannot resume exactly")
-    critic.load_state_dict(state["model"])
-    if critic.opt_q: critic.opt_q.load_state_dict(state["opt_q"])
-    if critic.opt_v: critic.opt_v.load_state_dict(state["opt_v"])
-    gen.set_state(state["gens"][rank])
-    critic.gen.set_state(state["aloe_gen"])
-    return state["step"], state["history"]
-
 # %% ../nbs/03_critic.ipynb #0b448cce
-class _DDP(nn.parallel.DistributedDataParallel):
-    "DDP whose state_dict has the wrapped module's keys, so checkpoints are the same with or without distribution."
-    def state_dict(self, *a, **k): return self.module.state_dict(*a, **k)
-
-MPI_ENV = {"RANK": ("OMPI_COMM_WORLD_RANK", "PMI_RANK", "MV2_COMM_WORLD_RANK"),  # torch.distributed's variables from MPI's
-           "WORLD_SIZE": ("OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "MV2_COMM_WORLD_SIZE"),
-           "LOCAL_RANK": ("OMPI_COMM_WORLD_LOCAL_RANK", "MPI_LOCALRANKID", "MV2_COMM_WORLD_LOCAL_RANK")}
-
-def launcher_env(env=os.environ) -> dict:
-    "Set RANK / WORLD_SIZE / LOCAL_RANK (and a local MASTER_ADDR / MASTER_PORT) in `env` from an MPI launcher's variables."
-    if "WORLD_SIZE" in env: return env                                             # torchrun, accelerate's GPU launchers
-    got = {k: next((env[n] for n in names if n in env), None) for k, names in MPI_ENV.items()}
-    if got["RANK"] is None or got["WORLD_SIZE"] is None: return env                 # not launched by MPI: one process
-    env.update(RANK=got["RANK"], WORLD_SIZE=got["WORLD_SIZE"], LOCAL_RANK=got["LOCAL_RANK"] or got["RANK"])
-    env.setdefault("MASTER_ADDR", "127.0.0.1")
-    env.setdefault("MASTER_PORT", "29500")   # accelerate's defaults
-    return env
-
-def _rank_world(device=None,  # the device this process trains on: a CPU one joins with gloo
-               ) -> tuple[int, int]:
-    "(rank, world size); joins the process group that a launcher (torchrun, accelerate launch, mpirun) set up in the environment."
-    import torch.distributed as dist
-    if not dist.is_available(): return 0, 1
-    if not dist.is_initialized() and int(launcher_env().get("WORLD_SIZE", "1")) > 1:
-        cpu = (os.environ.get("ACCELERATE_USE_CPU", "").lower() in ("1", "true") or not torch.cuda.is_available()
-               or (device is not None and torch.device(device).type != "cuda"))
-        if not cpu: torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")))   # before NCCL starts, so it binds this GPU
-        dist.init_process_group("gloo" if cpu else "nccl")
-    return (dist.get_rank(), dist.get_world_size()) if dist.is_initialized() else (0, 1)
-
-def _wrap_ddp(critic: Critic, device):
-    "Wrap the online networks in DDP (gradients averaged over ranks)."
-    ids = [torch.device(device).index] if str(device).startswith("cuda") else None
+@patch
+def _distribute(self: Critic, device):
+    "Wrap the online networks in DDP (gradients averaged over ranks); the targets stay per rank."
     for name in ("q", "v"):
-        if getattr(critic, name) is not None: setattr(critic, name, _DDP(getattr(critic, name), device_ids=ids))
+        if getattr(self, name) is not None: setattr(self, name, wrap_ddp(getattr(self, name), device))
 
 # %% ../nbs/03_critic.ipynb #a593bd6f
 def train_critic(table: pd.DataFrame,  # the chunk table
@@ -316,26 +270,20 @@ def train_critic(table: pd.DataFrame,  # the chunk table
                 ) -> tuple[Critic, list]:
     "Train a critic; returns (critic, loss history)."
     cfg = cfg or CriticConfig()
-    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-    rank, world = _rank_world(device)
-    if world > 1 and str(device) == "cuda": device = f"cuda:{torch.cuda.current_device()}"
+    device, rank, world = device_rank(device)
     data = CriticData(table, feats, cfg, device)
     if cfg.method == "aloe" and sampler is None:
         demo = np.flatnonzero((table.source == "demo").to_numpy())
         sampler = LinearGaussianSampler().fit(data, demo if len(demo) > 1 else None)
     critic = Critic(cfg, data, sampler).to(device)
     gen = torch.Generator(device=device).manual_seed(cfg.seed + 1000 * rank)      # each rank draws its own batches
-    path = Path(ckpt_dir) / "critic.pt" if ckpt_dir else None
-    start, history = load_checkpoint(critic, path, gen) if path and path.is_file() else (0, [])
-    if world > 1: _wrap_ddp(critic, device)
-    from fastprogress.fastprogress import progress_bar
-    end = min(cfg.updates, stop_at if stop_at is not None else cfg.updates)
-    bar = progress_bar(range(start, end), display=progress and end > start and rank == 0)
-    for step in bar:
-        losses = critic.update(data.batch(torch.randint(data.n, (cfg.batch_size,), generator=gen, device=device)))
-        history.append(losses)
-        if progress and step % 50 == 0: bar.comment = " ".join(f"{k} {v:.4f}" for k, v in losses.items())
-        if path and ((step + 1) % cfg.checkpoint_every == 0 or step + 1 == end): save_checkpoint(critic, path, step + 1, gen, history)
+    def update(step):
+        return critic.update(data.batch(torch.randint(data.n, (cfg.batch_size,), generator=gen, device=device)))
+    parts = {"model": critic, "opt_q": critic.opt_q, "opt_v": critic.opt_v, "aloe_gen": critic.gen}
+    history = train_loop(update, cfg, parts, gen, Path(ckpt_dir) / "critic.pt" if ckpt_dir else None, stop_at, progress,
+                         comment=lambda log: " ".join(f"{k} {v:.4f}" for k, v in log.items()),
+                         wrap=(lambda: critic._distribute(device)) if world > 1 else None,
+                         per_rank=True, drop=("updates", "checkpoint_every"))
     critic.data = data
     return critic, history
 
