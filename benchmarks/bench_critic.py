@@ -41,7 +41,8 @@ def measure(name, cfg, tab, feats, steps, device="cpu"):
     for _ in range(steps): data.batch(draw())
     _sync(device)
     load = (time.perf_counter() - t0) / steps
-    print(f"{name:38s} {step*1000:8.1f} ms/update  {1/step:6.2f} updates/s  {cfg.batch_size/step:9,.0f} samples/s  batch building {load/step:5.1%} of the step")
+    print(f"{name:38s} {step*1000:8.1f} ms/update  {1/step:6.2f} updates/s  {cfg.batch_size/step:9,.0f} samples/s  "
+          f"batch building {load/step:5.1%} of the step")
     return step
 
 def main(rows, steps, device="cpu"):

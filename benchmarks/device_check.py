@@ -16,6 +16,7 @@ import argparse, functools, importlib.util, json, sys, tempfile, time, traceback
 from pathlib import Path
 import numpy as np
 import torch
+from advguide.core import default_device
 from advguide.data import example_root
 from advguide.synth import load_synth
 from advguide.embed import chunk_features, PixelEncoder, EfficientNetLite0Encoder, SmolVLMEncoder, PolicyEncoder, compute_device
@@ -51,7 +52,8 @@ def check_critics(device):
         gap = max(abs(a[k] - b[k]) for a, b in zip(full, resumed) for k in a)
         cpu, _ = train_critic(tab, feats, cfg, device="cpu", progress=False)
         v, vc = critic_outputs(crit).v.to_numpy(), critic_outputs(cpu).v.to_numpy()
-        out[method] = {"resume_max_loss_gap": gap, "v_corr_with_cpu": float(np.corrcoef(v, vc)[0, 1]), "v_max_abs_diff_cpu": float(np.abs(v - vc).max())}
+        out[method] = {"resume_max_loss_gap": gap, "v_corr_with_cpu": float(np.corrcoef(v, vc)[0, 1]),
+                       "v_max_abs_diff_cpu": float(np.abs(v - vc).max())}
         assert len(resumed) == len(full) and gap < 1e-3, f"{method}: resumed loss curve differs by {gap}"
     return out
 
@@ -60,7 +62,8 @@ def check_encoders(device):
     rng = np.random.default_rng(0)
     imgs = rng.integers(0, 256, (6, 48, 64, 3), dtype=np.uint8)
     out = {"dtype": str(compute_device(device)[1])}
-    out["efficientnet_cos"] = cosine(EfficientNetLite0Encoder(96, device=device).encode(imgs), EfficientNetLite0Encoder(96, device="cpu").encode(imgs))
+    out["efficientnet_cos"] = cosine(EfficientNetLite0Encoder(96, device=device).encode(imgs),
+                                     EfficientNetLite0Encoder(96, device="cpu").encode(imgs))
     with tempfile.TemporaryDirectory() as d:
         path = make_tiny_smolvlm(Path(d) / "smolvlm", seed=0)
         out["smolvlm_cos"] = cosine(SmolVLMEncoder(str(path), device=device).encode(imgs), SmolVLMEncoder(str(path), device="cpu").encode(imgs))
@@ -107,7 +110,7 @@ def main(device, out, only=tuple(CHECKS)) -> dict:
 
 if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--device", default=default_device())
     p.add_argument("--out", default="device_check.json")
     p.add_argument("--only", nargs="+", choices=list(CHECKS), default=list(CHECKS))
     a = p.parse_args()

@@ -1,7 +1,6 @@
 """Stage III actor: the flow-matching loss against a plain reference, weighting on a toy mixture, one vs two processes,
 checkpoints, bad inputs, and the LeRobot adapter (tiny pi0.5 / SmolVLA)."""
 import json, subprocess, sys, textwrap
-from dataclasses import asdict
 from pathlib import Path
 import numpy as np
 import pandas as pd
@@ -9,11 +8,11 @@ import pytest
 torch = pytest.importorskip("torch")
 from advguide.actor import (ActorConfig, ActorData, Actor, train_actor, toy_mixture, good_share, sample_time, frame_labels,
                             PolicyBatches, policy_processor, policy_losses, train_policy, load_policy)
-from advguide.weights import CONDITIONS
 
 REPO = Path(__file__).resolve().parents[1]
 
-def small(**kw): return ActorConfig(**{**dict(hidden=32, n_layers=2, batch_size=32, updates=12, warmup=2, checkpoint_every=5, use_images=False), **kw})
+def small(**kw):
+    return ActorConfig(**{**dict(hidden=32, n_layers=2, batch_size=32, updates=12, warmup=2, checkpoint_every=5, use_images=False), **kw})
 
 def test_per_sample_loss_is_the_plain_reference():
     data = toy_mixture(64, chunk=3, seed=1)
@@ -79,8 +78,13 @@ DIST = textwrap.dedent('''
     cond, out = sys.argv[1], sys.argv[2]
     cfg = ActorConfig(condition=cond, hidden=32, n_layers=2, batch_size=64, updates=6, warmup=2, use_images=False, seed=4)
     actor, h = train_actor(toy_mixture(256, seed=2), cfg, progress=False, device="cpu")
-    if torch.distributed.is_initialized() and torch.distributed.get_rank(): sys.exit()
-    json.dump({"loss": h.loss.tolist(), "ess": h.ess.tolist(), "params": [p.detach().flatten().tolist() for p in actor.net.parameters()]}, open(out, "w"))
+    dist = torch.distributed.is_initialized()
+    if not dist or torch.distributed.get_rank() == 0:
+        params = [p.detach().flatten().tolist() for p in actor.net.parameters()]
+        json.dump({"loss": h.loss.tolist(), "ess": h.ess.tolist(), "params": params}, open(out, "w"))
+    if dist:                                            # tear down together (a peer leaving early can abort gloo)
+        torch.distributed.barrier()
+        torch.distributed.destroy_process_group()
 ''')
 
 def _free_port() -> int:
@@ -94,10 +98,12 @@ def test_two_processes_match_one(tmp_path, cond):
     script = tmp_path / "run.py"
     script.write_text(DIST)
     one, two = tmp_path / "one.json", tmp_path / "two.json"
-    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1"}
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "OMP_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1",
+           "PYTHONPATH": str(REPO)}                                   # this tree's advguide, not an installed one
     r = subprocess.run([sys.executable, str(script), cond, str(one)], capture_output=True, text=True, env=env, cwd=REPO, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
-    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(_free_port()), str(script), cond, str(two)],
+    launch = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_port", str(_free_port())]
+    r = subprocess.run([*launch, str(script), cond, str(two)],
                        capture_output=True, text=True, env=env, cwd=REPO, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     a, b = json.loads(one.read_text()), json.loads(two.read_text())

@@ -10,7 +10,8 @@ CFG = dict(method="iql", arch="mlp", action_group=1, updates=6, batch_size=32, c
 
 def worker(rank, world, port, ckpt, out, style="torchrun"):
     import os                                                   # the environment a launcher (torchrun, accelerate, mpirun) sets up;
-    if style == "torchrun": os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
+    if style == "torchrun":
+        os.environ.update(RANK=str(rank), LOCAL_RANK=str(rank), WORLD_SIZE=str(world), MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port))
     else:                                                       # Open MPI's variables (accelerate launch --cpu --mpirun_hostfile)
         for k in ("RANK", "LOCAL_RANK", "WORLD_SIZE"): os.environ.pop(k, None)
         os.environ.update(OMPI_COMM_WORLD_RANK=str(rank), OMPI_COMM_WORLD_LOCAL_RANK=str(rank), OMPI_COMM_WORLD_SIZE=str(world),
@@ -55,7 +56,8 @@ SCRIPT = '''
 import sys, torch, torch.distributed as dist
 from advguide.critic import CriticConfig, train_critic, chain_dataset
 tab, feats = chain_dataset(30, seed=0)
-critic, hist = train_critic(tab, feats, CriticConfig(method="iql", arch="mlp", action_group=1, updates=4, batch_size=32), device="cpu", progress=False)
+cfg = CriticConfig(method="iql", arch="mlp", action_group=1, updates=4, batch_size=32)
+critic, hist = train_critic(tab, feats, cfg, device="cpu", progress=False)
 flat = torch.cat([p.detach().flatten() for p in critic.q.parameters()])
 got = [torch.zeros_like(flat) for _ in range(dist.get_world_size())]; dist.all_gather(got, flat)
 if dist.get_rank() == 0: torch.save({"world": dist.get_world_size(), "params": got}, sys.argv[1])

@@ -75,7 +75,7 @@ def test_policy_encoder(policies, kind):
     assert pol.training                                                    # mode restored
 
 def test_tiny_module_imports_nothing_heavy():
-    out = subprocess.run([sys.executable, "-c", "import sys, advguide.tiny; print(*[m in sys.modules for m in ('torch', 'lerobot', 'transformers')])"],
-                         capture_output=True, text=True, cwd="/")
+    code = "import sys, advguide.tiny; print(*[m in sys.modules for m in ('torch', 'lerobot', 'transformers')])"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "False", "False"]

@@ -1,6 +1,5 @@
 """Under DDP (2 CPU processes, gloo), `dist_weighted_loss` gives the gradient of Eq. 5 over the *global* batch."""
-import os, socket
-import numpy as np
+import socket
 import pytest
 
 torch = pytest.importorskip("torch")
