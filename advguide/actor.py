@@ -301,7 +301,7 @@ def train_actor(data: ActorData,  # training samples (`ActorData.from_table`)
     def distribute():
         actor.net = wrap_ddp(actor.net, device)
     history = train_loop(update, cfg, {"model": actor, "opt": opt, "sched": sched}, gen,
-                         Path(ckpt_dir) / "actor.pt" if ckpt_dir else None, stop_at, progress,
+                         path=Path(ckpt_dir) / "actor.pt" if ckpt_dir else None, stop_at=stop_at, progress=progress,
                          comment=lambda log: f"loss {log['loss']:.4f} ess {log['ess']:.0f}",
                          wrap=distribute if world > 1 else None)
     actor.net = unwrap(actor.net)
@@ -430,7 +430,7 @@ def train_policy(policy,  # a LeRobot PI05Policy / SmolVLAPolicy (e.g. `load_pol
         part = share(len(rows), rank, world)
         return _policy_update(policy, model, opt, sched, cfg, batches, preprocess, rows, part, seed + rank, world)
     history = train_loop(update, cfg, {"model": policy, "opt": opt, "sched": sched}, gen,
-                         Path(ckpt_dir) / "policy.pt" if ckpt_dir else None, stop_at, progress)
+                         path=Path(ckpt_dir) / "policy.pt" if ckpt_dir else None, stop_at=stop_at, progress=progress)
     return pd.DataFrame(history)
 
 # %% ../nbs/09_actor.ipynb #7f36ce1d

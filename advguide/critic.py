@@ -280,8 +280,8 @@ def train_critic(table: pd.DataFrame,  # the chunk table
     def update(step):
         return critic.update(data.batch(torch.randint(data.n, (cfg.batch_size,), generator=gen, device=device)))
     parts = {"model": critic, "opt_q": critic.opt_q, "opt_v": critic.opt_v, "aloe_gen": critic.gen}
-    history = train_loop(update, cfg, parts, gen, Path(ckpt_dir) / "critic.pt" if ckpt_dir else None, stop_at, progress,
-                         comment=lambda log: " ".join(f"{k} {v:.4f}" for k, v in log.items()),
+    history = train_loop(update, cfg, parts, gen, path=Path(ckpt_dir) / "critic.pt" if ckpt_dir else None,
+                         stop_at=stop_at, progress=progress, comment=lambda log: " ".join(f"{k} {v:.4f}" for k, v in log.items()),
                          wrap=(lambda: critic._distribute(device)) if world > 1 else None,
                          per_rank=True, drop=("updates", "checkpoint_every"))
     critic.data = data
