@@ -9,7 +9,9 @@ import argparse, time
 from pathlib import Path
 import numpy as np
 import pandas as pd
-from advguide.sim import TASK_NAMES, Expert, make_env, rollout
+from advguide.sim import TASK_NAMES, make_env
+from advguide.expert import Expert
+from advguide.rollout import rollout
 
 def steps_per_s(task, n, cameras, size):
     "Control steps per second holding the arms still, rendering `cameras` every step."
@@ -49,8 +51,11 @@ if __name__ == "__main__":
 
     if args.timings.is_file():
         t = pd.read_csv(args.timings)
-        stages = t[t.stage != "wall"].pivot(index="stage", columns="task", values="made_s").reindex(["data", "critics", "diagnostics", "actors", "trials"])
+        stages = (t[t.stage != "wall"].pivot(index="stage", columns="task", values="made_s")
+                  .reindex(["data", "critics", "diagnostics", "actors", "trials"]))
         print(f"study stage times as made, minutes ({args.timings}):")
         print((stages / 60).round(1).to_string())
         wall = t[t.stage == "wall"].run_s
-        if len(wall): print(f"last run's wall time {wall.iloc[0] / 60:.1f} min = {wall.iloc[0] / 3600:.2f} x the 60-minute budget (a cached rerun is shorter)")
+        if len(wall):
+            print(f"last run's wall time {wall.iloc[0] / 60:.1f} min = {wall.iloc[0] / 3600:.2f} x the 60-minute budget "
+                  "(a cached rerun is shorter)")

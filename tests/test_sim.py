@@ -1,13 +1,18 @@
-"""advguide.sim: env determinism, the expert on both tasks, sub-task bookkeeping, rollouts with and without the
-operator, LeRobot datasets read back by load_chunks, trials accepted by load_trials, and input errors."""
+"""The simulator (advguide.sim, advguide.expert, advguide.rollout): env determinism, the expert on both tasks, sub-task
+bookkeeping, rollouts with and without the operator, LeRobot datasets read back by load_chunks, trials accepted by
+load_trials, and input errors."""
 import os
 os.environ.setdefault("MUJOCO_GL", "egl")
+import subprocess
+import sys
 import numpy as np
+import pandas as pd
 import pytest
 
 pytest.importorskip("gym_aloha")
-from advguide.sim import (ACTION_DIM, FPS, MAX_STEPS, Expert, HoldPolicy, Operator, check_action, collect, completed_subtasks,
-                          load_sim, make_env, rollout, run_trials, write_dataset)
+from advguide.sim import ACTION_DIM, FPS, MAX_STEPS, check_action, completed_subtasks, make_env
+from advguide.expert import Expert, Operator
+from advguide.rollout import HoldPolicy, collect, load_sim, rollout, run_trials, write_dataset
 from advguide.trials import load_trials
 
 
@@ -89,6 +94,24 @@ def test_run_trials_passes_load_trials():
     again = load_trials(tr)
     assert again.termination.tolist() == ["timeout", "timeout"] and again.progress.tolist() == [0.0, 0.0]
     assert tr.init_id.tolist() == [0, 5] and (tr.n_subtasks == 4).all()
+    pd.testing.assert_frame_equal(again, tr)                            # already the records load_trials makes
+
+
+def test_run_trials_records_any_condition_for_the_caller_to_check():
+    sched = pd.DataFrame({"init_id": [3], "day": [2], "block": [1]})
+    tr = run_trials(Expert("insertion"), "insertion", schedule=sched, condition="expert")
+    assert tr.condition.tolist() == ["expert"] and tr.success.tolist() == [True] and tr.progress.tolist() == [1.0]
+    assert list(tr.columns[:11]) == ["task", "condition", "trial", "day", "block", "init_id", "completed", "n_subtasks",
+                                     "progress", "success", "termination"]
+    pd.testing.assert_frame_equal(load_trials(tr, conditions=("expert",)), tr)
+    with pytest.raises(ValueError, match="unknown value 'expert'"): load_trials(tr)   # the caller's check
+
+
+def test_simulator_imports_no_analysis():
+    code = "import sys, advguide.rollout; print(' '.join(m for m in sys.modules if m.startswith('advguide.')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert {"advguide.sim", "advguide.expert", "advguide.rollout"} <= set(out)
+    assert not {"advguide.trials", "advguide.figures", "advguide.study"} & set(out), out
 
 
 def test_bad_inputs_name_the_problem():
@@ -100,4 +123,5 @@ def test_bad_inputs_name_the_problem():
     with pytest.raises(ValueError, match="non-finite value at index 2"): check_action(a)
     with pytest.raises(ValueError, match=r"shape \(H, 16\)"): rollout(env, lambda obs: np.zeros(16), max_steps=5)
     with pytest.raises(ValueError, match="unknown task"): run_trials(HoldPolicy(), "push", 1)
+    with pytest.raises(ValueError, match="no initial conditions"): run_trials(HoldPolicy(), "transfer", 0)
     with pytest.raises(ValueError, match="privileged"): Expert("transfer").act({"qpos": np.zeros(14), "ee": np.zeros(14)})
