@@ -12,8 +12,8 @@ import pandas as pd
 import torch
 import torch.nn as nn
 from .core import atomic_path
-from .data import read_frames
-from .embed import ChunkFeatures
+from .data import SOURCES, camera_features, check_roots, frame_vectors, read_frames
+from .embed import ChunkFeatures, chunk_frames
 from .critic import _rank_world
 from .weights import CONDITIONS, batch_weights
 
@@ -21,7 +21,8 @@ from .weights import CONDITIONS, batch_weights
 __all__ = ['sample_time', 'flow_path', 'flow_matching_loss', 'ActorConfig', 'paper_actor_config', 'lr_factor', 'time_embedding',
            'VelocityNet', 'ActorData', 'Actor', 'sample', 'forward', 'actor_weights', 'weight_log', 'actor_update',
            'save_actor_checkpoint', 'load_actor_checkpoint', 'train_actor', 'toy_mixture', 'good_share', 'load_policy',
-           'frame_labels', 'PolicyBatches', 'policy_processor', 'policy_losses', 'train_policy']
+           'frame_labels', 'PolicyBatches', 'policy_processor', 'policy_losses', 'train_policy', 'frame_samples',
+           'ActorPolicy', 'save_actor', 'load_actor']
 
 # %% ../nbs/09_actor.ipynb #f8c00695
 def sample_time(n: int,  # number of times to draw
@@ -493,3 +494,71 @@ def _policy_update(policy, model, opt, sched, cfg, batches, preprocess, rows, pa
         dist.all_reduce(num)
     log["loss"] = (num / den.to(num.device)).item()
     return log
+
+# %% ../nbs/09_actor.ipynb #a09c6f0d
+def frame_samples(roots: list,  # the datasets of `table`, in its order
+                  table: pd.DataFrame,  # their chunk table
+                  encoder,  # the camera encoder (the dataset's first camera)
+                  horizon: int = 50,  # actions per sample
+                  stride: int | None = None,  # a sample every `stride` frames; None: the rendered frames
+                  state_columns: tuple = ("observation.state", "observation.ee_pose"),  # frame columns after the image
+                  ) -> tuple[ActorData, np.ndarray]:
+    "Actor samples at frames of the datasets (observation, the next `horizon` actions), and the chunk-table row of each."
+    check_roots(roots, table)
+    key = {(d, e, t): r for r, (d, e, t) in enumerate(zip(table.dataset, table.src_episode, table.t))}
+    chunk = int(table.attrs.get("chunk_len", table.n_frames.max()))
+    obs, act, mask, human, src, rows = [], [], [], [], [], []
+    for d, root in enumerate(roots):
+        cols = ["episode_index", "frame_index", "index", "intervention", "source"]
+        fr = read_frames(root, cols + (["rendered"] if stride is None else []))
+        vec = frame_vectors(root, [*state_columns, "action"])
+        sel = np.flatnonzero(fr["rendered"].astype(bool) if stride is None else fr["frame_index"] % stride == 0)
+        img = encoder.encode(chunk_frames(root, fr["index"][sel], camera_features(root)[0]))
+        last = pd.Series(np.arange(len(fr["index"]))).groupby(fr["episode_index"]).transform("max").to_numpy()
+        steps = sel[:, None] + np.arange(horizon)
+        mask.append(steps <= last[sel][:, None])
+        act.append(vec["action"][np.minimum(steps, last[sel][:, None])])
+        obs.append(np.concatenate([img, *(vec[c][sel] for c in state_columns)], 1))
+        human.append(fr["intervention"][sel].astype(bool))
+        src.append(np.asarray(SOURCES)[fr["source"][sel].astype(int)])
+        rows.append([key[(d, e, f // chunk)] for e, f in zip(fr["episode_index"][sel], fr["frame_index"][sel])])
+    cat = np.concatenate
+    return ActorData(cat(obs), cat(act), cat(mask), human=cat(human), source=cat(src)), cat(rows).astype(np.int64)
+
+# %% ../nbs/09_actor.ipynb #d7c8b310
+class ActorPolicy:
+    "A compact actor as a `sim.rollout` policy: embed the camera image, add the state, sample an action chunk."
+    def __init__(self, actor: Actor, encoder, camera: str = "top",
+                 k: int = 8,  # chunks sampled per query; their mean is executed (1: a single sample)
+                 state_keys: tuple = ("qpos", "ee")):  # observation entries after the image embedding
+        self.actor, self.encoder, self.camera, self.k, self.state_keys = actor.eval(), encoder, camera, k, state_keys
+        self.reset(0)
+
+    def reset(self, seed: int | None = None):
+        "Reseed the chunk sampling (at each episode's start)."
+        self.gen = torch.Generator().manual_seed(int(seed or 0))
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        "The mean of `k` sampled action chunks for `obs` (`images`, and the state entries)."
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)                 # one small batch: threads only cost here
+        try:
+            img = self.encoder.encode(obs["images"][self.camera][None])
+            o = torch.as_tensor(np.concatenate([img[0], *(obs[k] for k in self.state_keys)]), dtype=torch.float32)[None]
+            return self.actor.sample(o, self.k, self.gen)[0].mean(0).double().numpy()
+        finally: torch.set_num_threads(threads)
+
+# %% ../nbs/09_actor.ipynb #fb2edbe0
+def save_actor(actor: Actor, path: Path):
+    "Write an actor (config, weights, normalisers) to `path`."
+    obs_dim = actor.net.net[0].in_features - actor.chunk * actor.act_dim - actor.cfg.time_dim
+    torch.save({"cfg": asdict(actor.cfg), "obs_dim": obs_dim, "chunk": actor.chunk, "act_dim": actor.act_dim,
+                "state": actor.state_dict()}, path)
+
+def load_actor(path: Path) -> Actor:
+    "An actor written by `save_actor`."
+    s = torch.load(path, map_location="cpu", weights_only=False)
+    dummy = ActorData(np.zeros((2, s["obs_dim"])), np.zeros((2, s["chunk"], s["act_dim"])))
+    actor = Actor(ActorConfig(**s["cfg"]), dummy)
+    actor.load_state_dict(s["state"])
+    return actor

@@ -5,9 +5,10 @@
 # %% ../nbs/04_advantage.ipynb #90acd732
 from __future__ import annotations
 import numpy as np
+import pandas as pd
 
 # %% auto #0
-__all__ = ['q_minus_v', 'episode_ends', 'stop_rows', 'nstep_td', 'mc_returns']
+__all__ = ['CONFIGS', 'q_minus_v', 'episode_ends', 'stop_rows', 'nstep_td', 'mc_returns', 'construct']
 
 # %% ../nbs/04_advantage.ipynb #11b3f288
 def _is_torch(x) -> bool: return type(x).__module__.split(".")[0] == "torch"
@@ -121,3 +122,20 @@ def mc_returns(reward, done, episode, gamma: float = 0.96):
         b[-s:] = 0
         s *= 2
     return _like(a.astype(np.result_type(r.dtype, np.float32), copy=False), reward)
+
+# %% ../nbs/04_advantage.ipynb #10017800
+CONFIGS = (("IQL", "Q-V"), ("IQL", "n-step TD"), ("SARSA", "Q-V"), ("SARSA", "n-step TD"),
+           ("ALOE", "Q-V"), ("ALOE", "n-step TD"), ("MC", "n-step TD"))  # the seven (critic, advantage) constructions
+
+def construct(outs: dict,  # critic name -> its per-chunk outputs (columns q, v, v_target), aligned with `table`
+              table: pd.DataFrame,  # the chunk table (reward, done, episode)
+              n: int = 10,  # n-step TD horizon, chunks
+              gamma: float = 0.96,  # discount per chunk
+             ) -> pd.DataFrame:
+    "The seven (critic, advantage) constructions, one column each ('IQL/n-step TD', ...)."
+    adv = {}
+    for c, a in CONFIGS:
+        o = outs[c]
+        if a == "Q-V": adv[f"{c}/{a}"] = q_minus_v(o.q.to_numpy(), o.v.to_numpy())
+        else: adv[f"{c}/{a}"] = nstep_td(table.reward, table.done, o.v, o.v_target, table.episode, n=n, gamma=gamma)
+    return pd.DataFrame(adv)

@@ -12,7 +12,7 @@ from .core import atomic_path
 
 # %% auto #0
 __all__ = ['RULES', 'value_bins', 'temporal_bins', 'group_stats', 'merge_stats', 'Calibrator', 'fit', 'transform',
-           'fit_transform', 'to_dict', 'save', 'from_dict', 'load']
+           'fit_transform', 'to_dict', 'save', 'from_dict', 'load', 'calibrate_chunks']
 
 # %% ../nbs/07_calibrate.ipynb #1384366f
 def _finite(name: str, a) -> np.ndarray:
@@ -201,3 +201,13 @@ def load(path) -> Calibrator:
     return from_dict(json.loads(Path(path).read_text()))
 
 Calibrator.load = staticmethod(load)
+
+# %% ../nbs/07_calibrate.ipynb #9de9465c
+def calibrate_chunks(adv: np.ndarray,  # advantage per chunk-table row
+                     table: pd.DataFrame,  # the chunk table (`source`; `rel_time` for the Temporal rule)
+                     v: np.ndarray,  # the critic's V per row (the Value rule's bins)
+                     rule: str,  # one of `RULES`
+                    ) -> np.ndarray:
+    "Calibrated advantages under `rule` (per source; Temporal bins by relative time, Value by the critic's V)."
+    key = {"temporal": table.rel_time.to_numpy(), "value": v}.get(rule)
+    return Calibrator(rule).fit_transform(adv, table.source, key)

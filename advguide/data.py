@@ -15,7 +15,7 @@ import pyarrow.parquet as pq
 # %% auto #0
 __all__ = ['SOURCES', 'TABLE_COLUMNS', 'HUMAN_RULES', 'AGGS', 'DatasetError', 'read_info', 'read_episodes', 'read_frames',
            'frame_layout', 'chunk_starts', 'chunk_human', 'aggregate', 'next_rows', 'load_chunks', 'chunk_summary',
-           'example_root', 'tour']
+           'example_root', 'tour', 'frame_vectors', 'camera_features', 'check_roots']
 
 # %% ../nbs/00_data.ipynb #90e05926
 class DatasetError(ValueError):
@@ -342,3 +342,28 @@ def tour(root: str | Path | None = None):
         print(chunk_summary(table).round(3), "\n")
         print(table.head(12).to_string())
     return table
+
+# %% ../nbs/00_data.ipynb #4e6b5a7f
+def frame_vectors(root, columns: list[str]) -> dict[str, np.ndarray]:
+    "Vector-valued frame columns (e.g. observation.state) of a dataset as (N, d) arrays, in file order."
+    files = sorted((Path(root) / "data").rglob("*.parquet"))
+    t = pa.concat_tables([pq.read_table(f, columns=columns) for f in files])
+    out = {}
+    for c in columns:
+        col = t.column(c).combine_chunks()
+        out[c] = col.flatten().to_numpy(zero_copy_only=False).reshape(len(col), -1)
+    return out
+
+# %% ../nbs/00_data.ipynb #1df510d0
+def camera_features(root) -> list[str]:
+    "The dataset's camera (image or video) features, sorted by name."
+    return sorted(k for k, v in read_info(root)["features"].items() if v["dtype"] in ("image", "video"))
+
+# %% ../nbs/00_data.ipynb #7b69a6a8
+def check_roots(roots: list, table: pd.DataFrame):
+    "The datasets must be the table's, in its order, and its rows grouped by dataset."
+    have = table.attrs.get("roots")
+    if have is not None and [str(Path(r).resolve()) for r in have] != [str(Path(r).resolve()) for r in roots]:
+        given, table_roots = list(map(str, roots)), list(map(str, have))
+        raise ValueError(f"roots {given} are not the chunk table's datasets {table_roots} (same order)")
+    if not (np.diff(table.dataset.to_numpy()) >= 0).all(): raise ValueError("chunk table rows must be grouped by dataset")

@@ -11,7 +11,8 @@ import pandas as pd
 from .bootstrap import CI, bootstrap_mean
 
 # %% auto #0
-__all__ = ['Diagnostic', 'takeover_events', 'r_int', 'segment_windows', 'segment_means', 'r_prog', 'eta_squared']
+__all__ = ['Diagnostic', 'takeover_events', 'r_int', 'segment_windows', 'segment_means', 'r_prog', 'eta_squared', 'gt_labels',
+           'gt_auc', 'diagnostic_row']
 
 # %% ../nbs/06_diagnostics.ipynb #0ce68260
 @dataclass
@@ -199,3 +200,58 @@ def eta_squared(z,  # calibrated advantages, one per row
     if not details: return eta
     return {"eta2": eta, "n": int(cnt.sum()), "n_unknown": n_unknown, "n_subtasks": len(k),
             "means": pd.DataFrame({"subtask": k - 1, "n": cnt[k].astype(np.int64), "mean": sums[k] / cnt[k]})}
+
+# %% ../nbs/06_diagnostics.ipynb #9ebc8027
+def gt_labels(table: pd.DataFrame) -> np.ndarray:
+    "+1 advancing, −1 stalled, 0 unlabelled, per chunk row (from the per-chunk `completed` ground truth)."
+    comp, ep = table.completed.to_numpy().astype(float), table.episode.to_numpy()
+    last = np.r_[ep[1:] != ep[:-1], True]
+    comp = comp + (last & table.success.to_numpy())                             # the final completion, unrecorded
+    prev = np.where(np.r_[True, ep[1:] != ep[:-1]], 0, np.r_[0, comp[:-1]])     # completed when the chunk starts
+    g = pd.Series(comp).groupby(ep, sort=False)
+    nxt1, nxt2 = g.shift(-1).to_numpy(float), g.shift(-2).to_numpy(float)       # NaN past the episode's end
+    lab = np.zeros(len(table), np.int8)
+    lab[(comp > prev) | (nxt1 > comp)] = 1
+    lab[(comp == prev) & (nxt2 == comp)] = -1
+    return lab
+
+# %% ../nbs/06_diagnostics.ipynb #88e48145
+def _placements(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    "Share of `y` below each `x` and of `x` above each `y`, ties counting one half."
+    xs, ys = np.sort(x), np.sort(y)
+    v = (np.searchsorted(ys, x, "left") + np.searchsorted(ys, x, "right")) / (2 * len(y))
+    w = (2 * len(x) - np.searchsorted(xs, y, "left") - np.searchsorted(xs, y, "right")) / (2 * len(x))
+    return v, w
+
+def gt_auc(adv,  # advantage per chunk-table row
+           labels: np.ndarray,  # `gt_labels` of the rows
+           episode: np.ndarray,  # episode of each row: the resampled unit
+           n_boot: int = 2000,  # bootstrap resamples
+           seed: int = 0,  # seed of the resampling
+          ) -> dict:
+    "AUC of `adv` between advancing (+1) and stalled (−1) chunks, with a percentile bootstrap CI over episodes."
+    a, lab, ep = np.asarray(adv, float), np.asarray(labels), np.asarray(episode)
+    pos, neg = lab == 1, lab == -1
+    out = {"value": np.nan, "low": np.nan, "high": np.nan, "units": int((pos | neg).sum())}
+    if not pos.any() or not neg.any(): return out
+    v, w = _placements(a[pos], a[neg])
+    auc, n = v.mean(), len(v) + len(w)
+    psi = np.r_[auc + n / len(v) * (v - auc), auc + n / len(w) * (w - auc)]
+    units = np.r_[ep[pos], ep[neg]]
+    out["value"] = float(auc)
+    if len(np.unique(units)) > 1:
+        ci = bootstrap_mean(psi, n_boot, method="percentile", cluster=units, seed=seed)
+        out.update(low=ci.low, high=ci.high)
+    return out
+
+# %% ../nbs/06_diagnostics.ipynb #ec81bec4
+def diagnostic_row(base: dict,  # the row's other columns (task, critic, ...)
+                   name: str,  # the `diagnostic` column
+                   fn,  # () -> Diagnostic
+                  ) -> dict:
+    "One results row of the diagnostic `fn()`; an undefined one (ValueError) is recorded as NaN with the reason."
+    try: d = fn()
+    except ValueError as e:
+        return dict(base, diagnostic=name, value=np.nan, low=np.nan, high=np.nan, ci=f"undefined: {e}", units=0, skipped=0)
+    lo, hi, how = (d.ci.low, d.ci.high, d.ci.method) if d.ci is not None else (np.nan, np.nan, "none")   # too few units
+    return dict(base, diagnostic=name, value=d.value, low=lo, high=hi, ci=how, units=len(d.units), skipped=d.skipped)

@@ -13,11 +13,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 from .core import atomic_path
+from .data import check_roots, frame_vectors
 
 # %% auto #0
 __all__ = ['PRECISIONS', 'LITE0_BLOCKS', 'PixelEncoder', 'compute_device', 'precision_tag', 'EfficientNetLite0Encoder',
            'SmolVLMEncoder', 'camera_keys', 'chunk_frames', 'ChunkFeatures', 'fingerprint', 'chunk_features',
-           'policy_fingerprint', 'PolicyEncoder']
+           'policy_fingerprint', 'PolicyEncoder', 'BlobEncoder', 'chunk_obs']
 
 # %% ../nbs/02_embed.ipynb #daac2cc4
 class PixelEncoder:
@@ -276,3 +277,40 @@ class PolicyEncoder:
                     out.append(self._embed(img).float().mean(1).cpu().numpy())
         finally: self.policy.train(was)
         return np.concatenate(out) if out else np.zeros((0, self.dim), np.float32)
+
+# %% ../nbs/02_embed.ipynb #cc265f14
+class BlobEncoder:
+    "Coarse pixels plus centroid (row, col) and area of the red and the blue pixels of each image."
+    def __init__(self, size: int = 8):
+        self.pixels = PixelEncoder(size)
+        self.name, self.dim = f"blobs+pixels{size}", self.pixels.dim + 6
+
+    def encode(self, images: np.ndarray) -> np.ndarray:
+        "(N, dim) float32 features of uint8 images (N, H, W, 3)."
+        x = np.ascontiguousarray(images).astype(np.float32) / 255
+        r, g, b = x[..., 0], x[..., 1], x[..., 2]
+        feats = [self.pixels.encode(images)]
+        rows, cols = np.meshgrid(np.linspace(0, 1, x.shape[1]), np.linspace(0, 1, x.shape[2]), indexing="ij")
+        for m in ((r > 0.5) & (g < 0.3) & (b < 0.3), (b > 0.5) & (r < 0.3) & (g < 0.4)):
+            area = m.sum((1, 2))
+            w = m / np.maximum(area, 1)[:, None, None]
+            feats.append(np.stack([(w * rows).sum((1, 2)), (w * cols).sum((1, 2)), area / m[0].size * 100], 1))
+        return np.concatenate(feats, 1).astype(np.float32)
+
+# %% ../nbs/02_embed.ipynb #5375c831
+def chunk_obs(roots: list,  # the datasets of `table`, in its order
+              table: pd.DataFrame,  # their chunk table (`load_chunks(roots)`)
+              encoder,  # the camera encoder
+              extra: tuple = ("observation.ee_pose",),  # frame columns appended to the state
+             ) -> ChunkFeatures:
+    "ChunkFeatures of a multi-dataset chunk table, with the state extended by the `extra` frame columns."
+    check_roots(roots, table)
+    parts = []
+    for d, root in enumerate(roots):
+        sub = table[table.dataset == d]
+        f = chunk_features(root, sub, encoder)
+        vec = frame_vectors(root, list(extra)) if extra else {}
+        state = np.concatenate([f.state, *(vec[c][sub["index"].to_numpy()] for c in extra)], 1).astype(np.float32)
+        parts.append(ChunkFeatures(f.images, state, f.actions, f.mask, f.cameras))
+    cat = lambda k: np.concatenate([getattr(p, k) for p in parts])
+    return ChunkFeatures(cat("images"), cat("state"), cat("actions"), cat("mask"), parts[0].cameras)

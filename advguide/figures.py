@@ -12,10 +12,11 @@ import pandas as pd
 import matplotlib
 import matplotlib.pyplot as plt
 import seaborn as sns
+from .advantage import CONFIGS
 from .trials import CONDITIONS, TASKS, round_half_up
 
 # %% auto #0
-__all__ = ['CALIBRATIONS', 'CRITICS', 'ADVANTAGES', 'CONFIGS', 'DIAGNOSTICS', 'DIAGNOSTIC_LABELS', 'RED', 'GREEN', 'MARKERS',
+__all__ = ['CALIBRATIONS', 'CRITICS', 'ADVANTAGES', 'DIAGNOSTICS', 'DIAGNOSTIC_LABELS', 'RED', 'GREEN', 'MARKERS',
            'METRIC_GROUPS', 'ABLATIONS', 'ABLATION_KINDS', 'ABLATION_DIAGNOSTICS', 'config_name', 'palette',
            'set_style', 'save_figure', 'bold_cells', 'to_latex', 'Table', 'save_csv', 'save_table', 'table2', 'table3',
            'with_column', 'reported_ranges', 'plot_rq1', 'strip', 'sample_strips', 'ablation_diagnostics',
@@ -25,8 +26,6 @@ __all__ = ['CALIBRATIONS', 'CRITICS', 'ADVANTAGES', 'CONFIGS', 'DIAGNOSTICS', 'D
 CALIBRATIONS = ("Raw", "Global", "Temporal", "Value")  # Table II rows: the calibration rules in the paper's order
 CRITICS = ("IQL", "SARSA", "ALOE", "MC")  # the critics of Stage I, in the paper's order
 ADVANTAGES = ("Q-V", "n-step TD")  # the advantage constructions
-CONFIGS = (("IQL", "Q-V"), ("IQL", "n-step TD"), ("SARSA", "Q-V"), ("SARSA", "n-step TD"),
-           ("ALOE", "Q-V"), ("ALOE", "n-step TD"), ("MC", "n-step TD"))  # the seven (critic, advantage) configurations of fig:rq1_diagnostics
 DIAGNOSTICS = ("R_int", "R_prog")  # the diagnostics figure's rows
 DIAGNOSTIC_LABELS = {"R_int": r"$R_{\mathrm{int}}$", "R_prog": r"$R_{\mathrm{prog}}$", "R_prog (VLM)": r"$R_{\mathrm{prog}}$, VLM segments",
                      "GT": "ground-truth AUC"}  # x labels of the rows (GT: a simulator's ground truth)

@@ -10,11 +10,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from .core import atomic_path
+from .data import check_roots
 
 # %% auto #0
-__all__ = ['SEGMENT_COLUMNS', 'SCHEMA', 'log', 'Segment', 'label_status', 'segments_frame', 'segments_from_stages',
+__all__ = ['SEGMENT_COLUMNS', 'SCHEMA', 'log', 'VLM_COLUMNS', 'Segment', 'label_status', 'segments_frame', 'segments_from_stages',
            'segments_from_csv', 'agreement', 'ReplyError', 'parse_reply', 'EpisodeInput', 'build_messages', 'VLMConfig',
-           'Failure', 'VLMSegmenter', 'segment_episode', 'segment', 'LocalVLMSegmenter', 'episode_inputs']
+           'Failure', 'VLMSegmenter', 'segment_episode', 'segment', 'LocalVLMSegmenter', 'episode_inputs',
+           'vlm_segments', 'vlm_summary']
 
 # %% ../nbs/05_segment.ipynb #8d19c684
 SEGMENT_COLUMNS = ("episode", "subtask", "start", "end", "status", "row_start", "row_end")
@@ -308,3 +310,37 @@ def episode_inputs(root, table: pd.DataFrame, cameras: list[str] | None = None, 
         summary = "; ".join(f"t={t}s: " + ", ".join(f"{v:.2f}" for v in s) for (t, _), s in zip(items, st))
         out.append(EpisodeInput(int(e), len(g), bool(g.success.iloc[0]), frames, summary))
     return out
+
+# %% ../nbs/05_segment.ipynb #76b55cf4
+VLM_COLUMNS = ["task", "model", "episodes", "segmented", "failures", "chunk_accuracy", "boundary_error_s"]
+
+def vlm_segments(roots: list,  # the datasets of `table`, in its order
+                 table: pd.DataFrame,  # their chunk table
+                 task_text: str,  # the task instruction the VLM reads
+                 subtasks: list,  # the task's sub-task names
+                 mode: str = "auto",  # "auto" (when $ADVGUIDE_VLM_MODEL is set), "on" or "off"
+                 n_frames: int = 6,  # frames per camera the VLM sees of each episode
+                 cache_dir=None,  # folder of cached replies
+                 log=print):
+    "(segments, failures) of every episode from the VLM segmenter; None when it is off."
+    if mode not in ("auto", "on", "off"): raise ValueError(f"vlm: expected 'auto', 'on' or 'off', got {mode!r}")
+    if mode == "off" or (mode == "auto" and not os.environ.get("ADVGUIDE_VLM_MODEL")): return None
+    seg = VLMSegmenter(task_text, list(subtasks), VLMConfig(cache_dir=None if cache_dir is None else str(cache_dir)))
+    check_roots(roots, table)
+    eps = [e for d, root in enumerate(roots) for e in episode_inputs(root, table[table.dataset == d], n_frames=n_frames)]
+    log(f"  VLM segments ({seg.model}) of {len(eps)} episodes")
+    segs, fails = seg.segment(eps, table)
+    for f in fails: log(f"  VLM failed on episode {f.episode} after {f.attempts} attempts: {f.error}")
+    segs.attrs["model"] = seg.model                                                  # the model the segmenter resolved
+    return segs, fails
+
+# %% ../nbs/05_segment.ipynb #981ed0fc
+def vlm_summary(task: str, vlm: tuple, table: pd.DataFrame) -> pd.DataFrame:
+    "One row: how many episodes the VLM segmented (`vlm`: (segments, failures)), and its agreement with the stages."
+    segs, fails = vlm
+    none = {"chunk_accuracy": np.nan, "boundary_error_s": np.nan}
+    ag = agreement(segs, segments_from_stages(table), table) if len(segs) else none
+    row = dict(task=task, model=segs.attrs.get("model", ""), episodes=int(table.episode.nunique()),
+               segmented=int(segs.episode.nunique()) if len(segs) else 0, failures=len(fails),
+               chunk_accuracy=ag["chunk_accuracy"], boundary_error_s=ag["boundary_error_s"])
+    return pd.DataFrame([row], columns=VLM_COLUMNS)

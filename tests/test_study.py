@@ -4,8 +4,10 @@ import numpy as np
 import pandas as pd
 import pytest
 pytest.importorskip("gym_aloha")
-from advguide.study import run_study, tiny_study, stage_path, findings, STUDY_CONDITIONS, MAIN, ABLATIONS, VLM_COLUMNS
-from advguide.figures import CONFIGS
+from advguide.study import run_study, tiny_study, stage_path, findings, STUDY_CONDITIONS, ABLATIONS
+from advguide.advantage import CONFIGS
+from advguide.calibrate import RULES
+from advguide.segment import VLM_COLUMNS
 from advguide.trials import load_trials
 from conftest import ChatEndpoint
 
@@ -38,6 +40,23 @@ def test_outputs_are_well_formed(study):
     assert {f"{c}/{a}" for c, a in CONFIGS} <= set(adv.columns) and set(adv.gt_label.unique()) <= {-1, 0, 1}
     assert np.isfinite(adv[[f"{c}/{a}" for c, a in CONFIGS]].to_numpy()).all()
     assert json.loads((d / "out" / "config.json").read_text())["n_trials"] == 2
+    assert sorted(p.name for p in (d / "out").iterdir()) == ["ablation.csv", "advantages.parquet", "config.json", "eta2.csv",
+                                                             "rq1.csv", "timings.csv", "trials.csv", "vlm.csv"]
+    assert len(res["rq1"]) == len(CONFIGS) * 3
+    assert sorted(res["eta2"].calibration) == sorted(r.capitalize() for r in RULES)
+    assert res["trials"].groupby("condition").size().to_dict() == {c: 2 for c in STUDY_CONDITIONS}
+
+def test_a_rerun_caches_every_stage_and_reports_the_made_times(study):
+    d, res, _ = study
+    msgs = []
+    again = run_study(tiny_study(), d / "out", d / "work", log=msgs.append)     # every stage cached
+    assert [m for m in msgs if m.strip().startswith("made")] == []
+    pd.testing.assert_frame_equal(again["trials"], res["trials"])
+    pd.testing.assert_frame_equal(again["rq1"], res["rq1"])
+    made = lambda r: r["timings"].set_index("stage").loc[["data", "critics", "actors", "trials"]]
+    np.testing.assert_allclose(made(again).made_s.to_numpy(), made(res).made_s.to_numpy())    # as made, not as cached
+    assert (made(again).run_s < made(res).made_s).all()
+    assert len(findings(again)) == 9
 
 def test_resume_after_a_crash_in_stage_three(study):
     d, res, _ = study
@@ -85,7 +104,8 @@ def even_segments(body) -> tuple:
     n, k = int(re.search(r"lasts (\d+) seconds", text).group(1)), len(re.findall(r"^\d+: ", text, re.M))
     k = min(n, k)
     cuts = np.linspace(0, n, k + 1).round().astype(int)
-    return 200, json.dumps({"segments": [{"subtask": i, "start": int(cuts[i]), "end": int(cuts[i + 1] - 1), "completed": i < k - 1} for i in range(k)]})
+    segs = [{"subtask": i, "start": int(cuts[i]), "end": int(cuts[i + 1] - 1), "completed": i < k - 1} for i in range(k)]
+    return 200, json.dumps({"segments": segs})
 
 def test_vlm_segments_give_a_second_r_prog_where_an_endpoint_is_configured(study, monkeypatch):
     pytest.importorskip("openai")
@@ -104,7 +124,8 @@ def test_vlm_segments_give_a_second_r_prog_where_an_endpoint_is_configured(study
         s = pd.read_csv(d / "outv" / "vlm.csv")
         assert s.columns.tolist() == VLM_COLUMNS and s.segmented.item() == n_eps and s.failures.item() == 0
         assert 0 <= s.chunk_accuracy.item() <= 1 and s.model.item() == "fake-vlm"
-        texts = [p.read_text() for p in (d / "work" / "transfer" / "vlm").glob("*.json")] + [p.read_text(errors="ignore") for p in (d / "outv").iterdir()]
+        texts = [p.read_text() for p in (d / "work" / "transfer" / "vlm").glob("*.json")]
+        texts += [p.read_text(errors="ignore") for p in (d / "outv").iterdir()]
         assert len(texts) > n_eps and not any(key in t for t in texts)                 # the key is in no cache or output
         again = run_study(tiny_study(vlm="on"), d / "outv", d / "work", log=lambda m: None)
         assert len(vlm.requests) == n_eps                                                # replies cached: no new call
