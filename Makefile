@@ -20,6 +20,11 @@ tour: $(STAMP)
 test: $(STAMP)
 	bash .ci/check.sh
 
+## the lint gate alone (make test runs it too): ruff over the library, notebooks, tests, benchmarks and CI scripts
+.PHONY: lint
+lint: $(STAMP)
+	$(VENV)/bin/ruff check advguide tests benchmarks .ci nbs
+
 ## regenerate README.md from nbs/index.ipynb
 readme: $(STAMP)
 	$(VENV)/bin/python .ci/readme.py

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The test suite: library in step with notebooks, notebooks clean, nbdev_test, pytest.
+# The test suite: library in step with notebooks, notebooks clean, lint, nbdev_test, pytest.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1 MPLBACKEND=Agg PATH="$PWD/.venv/bin:$PATH"
@@ -16,6 +16,8 @@ echo "== notebooks are clean (nbdev_clean)"
 before=$(snap nbs); nbdev_clean; after=$(snap nbs)
 if [ "$before" != "$after" ]; then diff <(echo "$before") <(echo "$after") || true
   echo "FAIL: notebooks were not clean (run nbdev_clean and commit)"; exit 1; fi
+echo "== ruff: unused/undefined names, statements joined by semicolons, lines over 150 (pyproject.toml)"
+ruff check advguide tests benchmarks .ci nbs
 echo "== nbdev_test (slow cells skipped)"
 nbdev_test --n_workers "$workers" --timing
 echo "== pytest tests/"

@@ -12,7 +12,7 @@ from fastcore.basics import patch
 from .core import atomic_path, as_1d
 
 # %% auto #0
-__all__ = ['RULES', 'value_bins', 'temporal_bins', 'group_stats', 'merge_stats', 'Calibrator', 'from_dict']
+__all__ = ['RULES', 'value_bins', 'temporal_bins', 'group_stats', 'merge_stats', 'Calibrator', 'from_dict', 'calibrate_chunks']
 
 # %% ../nbs/07_calibrate.ipynb #1384366f
 def _nbins(bins) -> int:
@@ -202,3 +202,13 @@ def from_dict(d: dict) -> Calibrator:
 def load(cls: Calibrator, path) -> Calibrator:
     "Load a calibrator written by `Calibrator.save`: `Calibrator.load(path)`."
     return from_dict(json.loads(Path(path).read_text()))
+
+# %% ../nbs/07_calibrate.ipynb #9de9465c
+def calibrate_chunks(adv: np.ndarray,  # advantage per chunk-table row
+                     table: pd.DataFrame,  # the chunk table (`source`; `rel_time` for the Temporal rule)
+                     v: np.ndarray,  # the critic's V per row (the Value rule's bins)
+                     rule: str,  # one of `RULES`
+                    ) -> np.ndarray:
+    "Calibrated advantages under `rule` (per source; Temporal bins by relative time, Value by the critic's V)."
+    key = {"temporal": table.rel_time.to_numpy(), "value": v}.get(rule)
+    return Calibrator(rule).fit_transform(adv, table.source, key)
