@@ -1,4 +1,4 @@
-# Local hooks only: nothing is downloaded. They use the project's own tools in .venv (`make install` puts them
+# Local hooks only: nothing is downloaded. They use the project's own tools in .venv (`make venv` puts them
 # there), so the versions are those of settings.ini's dev requirements. Enable with `.venv/bin/pre-commit install`.
 repos:
   - repo: local
