@@ -10,6 +10,7 @@ import json
 import os
 import shutil
 import tempfile
+import time
 from contextlib import contextmanager
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
@@ -18,7 +19,8 @@ import numpy as np
 # %% auto #0
 __all__ = ['PRECISION_NAMES', 'MPI_ENV', 'FINGERPRINT_PARTS', 'atomic_path', 'atomic_dir', 'is_torch', 'to_numpy', 'like',
            'check_finite', 'as_1d', 'default_device', 'compute_device', 'precision_tag', 'launcher_env', 'rank_world',
-           'rank_device', 'share', 'wrap_ddp', 'unwrap', 'config_key', 'file_fingerprint', 'data_fingerprint']
+           'rank_device', 'share', 'wrap_ddp', 'unwrap', 'config_key', 'cached', 'made_seconds', 'stage_timer',
+           'process_map', 'file_fingerprint', 'data_fingerprint']
 
 # %% ../nbs/00_core.ipynb #c0e00008
 def _umask() -> int:
@@ -184,6 +186,69 @@ def config_key(cfg,  # a dataclass instance or a dict of JSON-serialisable setti
     d = asdict(cfg) if is_dataclass(cfg) else dict(cfg)
     d = {k: v for k, v in d.items() if k not in drop}
     return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:n]
+
+# %% ../nbs/00_core.ipynb #c0e00051
+def _made_file(path: Path) -> Path:
+    return Path(path).parent / (Path(path).name + ".made.json")
+
+def cached(path: Path,  # the result: a file (with a suffix) or a folder
+           make,  # make(tmp_path) writes the result to the temporary path it is given
+           log=print):
+    "Return `path`, making it with `make(tmp_path)` first (atomically) when it does not exist; time goes to a sidecar."
+    path = Path(path)
+    if path.exists():
+        log(f"  cached  {path}")
+        return path
+    t0 = time.time()
+    with (atomic_path if path.suffix else atomic_dir)(path) as tmp: make(Path(tmp))
+    dt = time.time() - t0
+    with atomic_path(_made_file(path)) as tmp:
+        tmp.write_text(json.dumps({"seconds": dt, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}))
+    log(f"  made    {path} ({dt:.0f} s)")
+    return path
+
+def made_seconds(paths) -> float:
+    "Seconds it took to make `paths` (cached results), as their sidecars recorded; NaN when one has none."
+    ts = [json.loads(f.read_text())["seconds"] if (f := _made_file(p)).is_file() else np.nan for p in paths]
+    return float(np.sum(ts)) if ts else 0.0
+
+# %% ../nbs/00_core.ipynb #1fe7b8b5
+@contextmanager
+def stage_timer(rows: list, task: str, stage: str,
+                made=None,  # the stage's cached results: paths, or a folder of them; None: it caches nothing
+                log=print):
+    "Log `stage` and append its (task, stage, made_s, run_s) row to `rows` when the `with` block ends."
+    log(f"[{task}] {stage}")
+    t0 = time.time()
+    yield
+    run = time.time() - t0
+    if isinstance(made, Path): made = sorted(p for p in made.iterdir() if not p.name.endswith(".made.json"))
+    rows.append(dict(task=task, stage=stage, made_s=run if made is None else made_seconds(made), run_s=run))
+
+# %% ../nbs/00_core.ipynb #c0e00053
+def _worker_call(args):
+    fn, job, log_q, init = args
+    if init is not None: init()
+    return fn(*job, log=log_q.put) if log_q is not None else fn(*job)
+
+def process_map(fn,  # a module-level function (workers import it)
+                jobs: list,  # one tuple of positional arguments per call
+                procs: int,  # worker processes
+                log=print,  # the caller's log; None: `fn` takes no `log` argument
+                init=None,  # run first in each worker (module-level, no arguments)
+                ) -> list:
+    "`fn(*job)` for every job, `procs` at a time in spawned worker processes, in order; their log lines go to `log`."
+    import multiprocessing as mp
+    import queue
+    ctx = mp.get_context("spawn")
+    with ctx.Manager() as m, ctx.Pool(procs) as pool:
+        q = m.Queue() if log is not None else None
+        res = [pool.apply_async(_worker_call, ((fn, job, q, init),)) for job in jobs]
+        while q is not None and not all(r.ready() for r in res):
+            try: log(q.get(timeout=0.5))
+            except queue.Empty: pass
+        while q is not None and not q.empty(): log(q.get())
+        return [r.get() for r in res]                                               # re-raises a worker's error
 
 # %% ../nbs/00_core.ipynb #c0e00041
 FINGERPRINT_PARTS = ("meta", "data", "videos")  # the folders of a LeRobot dataset whose files make its fingerprint

@@ -13,7 +13,7 @@ from .core import as_1d
 
 # %% auto #0
 __all__ = ['Diagnostic', 'takeover_events', 'r_int', 'segment_windows', 'segment_means', 'r_prog', 'eta_squared', 'gt_labels',
-           'gt_auc', 'diagnostic_row']
+           'gt_auc', 'diagnostic_row', 'screen']
 
 # %% ../nbs/06_diagnostics.ipynb #0ce68260
 @dataclass
@@ -252,3 +252,26 @@ def diagnostic_row(base: dict,  # the row's other columns (task, critic, ...)
         return dict(base, diagnostic=name, value=np.nan, low=np.nan, high=np.nan, ci=f"undefined: {e}", units=0, skipped=0)
     lo, hi, how = (d.ci.low, d.ci.high, d.ci.method) if d.ci is not None else (np.nan, np.nan, "none")   # too few units
     return dict(base, diagnostic=name, value=d.value, low=lo, high=hi, ci=how, units=len(d.units), skipped=d.skipped)
+
+# %% ../nbs/06_diagnostics.ipynb #8f175084
+def screen(adv: pd.DataFrame,  # one column per construction, named "critic/advantage"
+           table: pd.DataFrame,  # the chunk table the advantages are aligned with
+           images: np.ndarray,  # per-row camera embeddings (N, ...): R_prog's embedding matching
+           segments: dict,  # {diagnostic name: segments frame} for R_prog, e.g. {"R_prog": segments_from_stages(table)}
+           n_boot: int = 2000,  # bootstrap resamples per CI
+           seed: int = 0,  # seed of the resampling
+           **base,  # more columns of every row (e.g. task="transfer")
+           ) -> pd.DataFrame:
+    "Stage I: R_int, R_prog per segment set and (with ground truth) GT of every construction, one row each with its CI."
+    emb = {k: segment_means(images.reshape(len(table), -1), s) for k, s in segments.items()}
+    labels = gt_labels(table) if "completed" in table else None
+    rows = []
+    for col in adv.columns:
+        critic, advantage = col.split("/")
+        x, row = adv[col].to_numpy(), dict(base, n_boot=n_boot, critic=critic, advantage=advantage)
+        rows.append(diagnostic_row(row, "R_int", lambda: r_int(x, table, n_boot=n_boot, seed=seed)))
+        rows += [diagnostic_row(row, k, lambda k=k: r_prog(x, segments[k], emb[k], n_boot=n_boot, seed=seed)) for k in segments]
+        if labels is not None:
+            gt = gt_auc(x, labels, table.episode.to_numpy(), n_boot, seed)
+            rows.append(dict(row, diagnostic="GT", ci="percentile", skipped=0, **gt))
+    return pd.DataFrame(rows)

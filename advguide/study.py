@@ -5,28 +5,26 @@
 # %% ../nbs/13_study.ipynb #8aaab858
 from __future__ import annotations
 import json, time
-from contextlib import contextmanager
-from dataclasses import dataclass, asdict
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from .core import atomic_path, atomic_dir, config_key
+from .core import atomic_path, cached, config_key, process_map, stage_timer
 from .embed import ChunkFeatures, BlobEncoder, chunk_obs
 from .critic import CriticConfig, train_critic, critic_outputs
 from .advantage import CONFIGS, construct
 from .calibrate import RULES, calibrate_chunks
 from .segment import segments_from_stages, vlm_segments, vlm_summary, VLM_COLUMNS
-from .diagnostics import r_int, r_prog, segment_means, eta_squared, gt_labels, gt_auc, diagnostic_row
+from .diagnostics import eta_squared, gt_labels, screen
 from .actor import ActorConfig, ActorData, Actor, train_actor, frame_samples, ActorPolicy, save_actor, load_actor
 from .trials import alignment, load_trials
 from . import expert, rollout, sim
 
 # %% auto #0
 __all__ = ['MAIN', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'StudyConfig', 'tiny_study',
-           'seeds', 'cached', 'made_seconds', 'stage_key', 'stage_path', 'diagnose', 'stage_data', 'critic_config',
-           'stage_critics', 'condition_z', 'stage_actors', 'stage_trials', 'ablation_rows', 'stage_timer', 'run_task',
-           'run_study', 'findings']
+           'seeds', 'stage_key', 'stage_path', 'diagnose', 'stage_data', 'critic_config', 'stage_critics',
+           'condition_z', 'stage_actors', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'findings']
 
 # %% ../nbs/13_study.ipynb #bca2e145
 MAIN = ("SFT Init", "DAgger", "Weight", "Filter")  # the Stage III conditions (Table III)
@@ -78,27 +76,6 @@ def seeds(cfg: StudyConfig, kind: str, n: int) -> np.ndarray:
     "The `n` initial-condition seeds of `kind` (demo, rollout, takeover, trial)."
     return SEEDS[kind] + cfg.seed * 1_000 + np.arange(n)
 
-def _made_file(path: Path) -> Path: return Path(path).parent / (Path(path).name + ".made.json")
-
-def cached(path: Path, make, log=print):
-    "Return `path`, making it with `make(tmp_path)` first (atomically) when it does not exist; the making time goes to a sidecar."
-    path = Path(path)
-    if path.exists():
-        log(f"  cached  {path}")
-        return path
-    t0 = time.time()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with (atomic_path if path.suffix else atomic_dir)(path) as tmp: make(Path(tmp))              # no suffix: a folder
-    dt = time.time() - t0
-    with atomic_path(_made_file(path)) as tmp: tmp.write_text(json.dumps({"seconds": dt, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}))
-    log(f"  made    {path} ({dt:.0f} s)")
-    return path
-
-def made_seconds(paths) -> float:
-    "Seconds it took to make `paths` (cached results), as their sidecars recorded; NaN when one has none."
-    ts = [json.loads(f.read_text())["seconds"] if (f := _made_file(p)).is_file() else np.nan for p in paths]
-    return float(np.sum(ts)) if ts else 0.0
-
 STAGES = {  # stage -> (the settings it depends on, the stages it is made from)
     "demo": (("n_demo", "image_every", "seed"), ()),
     "sft": (("pixels", "sample_stride", "sft_updates", "actor_batch", "actor_hidden", "actor_layers", "seed"), ("demo",)),
@@ -122,20 +99,13 @@ def stage_path(work: Path, cfg: StudyConfig, stage: str, suffix: str = "") -> Pa
 def diagnose(task: str, table: pd.DataFrame, feats: ChunkFeatures, adv: pd.DataFrame, outs: dict, cfg: StudyConfig,
              vlm: pd.DataFrame | None = None):  # VLM segments (`vlm_segments`): adds "R_prog (VLM)" rows
     "(rq1 rows, eta2 rows) of one task."
-    img = feats.images.reshape(len(table), -1)
     segs = {"R_prog": segments_from_stages(table)} | ({"R_prog (VLM)": vlm} if vlm is not None else {})
-    emb = {k: segment_means(img, v) for k, v in segs.items()}
-    labels, rows, n = gt_labels(table), [], dict(n_boot=cfg.n_boot, seed=cfg.seed)
-    for c, a in CONFIGS:
-        x, base = adv[f"{c}/{a}"].to_numpy(), dict(task=task, n_boot=cfg.n_boot, critic=c, advantage=a)
-        rows.append(diagnostic_row(base, "R_int", lambda: r_int(x, table, **n)))
-        rows += [diagnostic_row(base, k, lambda k=k: r_prog(x, segs[k], emb[k], **n)) for k in segs]
-        g = gt_auc(x, labels, table.episode.to_numpy(), cfg.n_boot, cfg.seed)
-        rows.append(dict(base, diagnostic="GT", ci="percentile", skipped=0, **g))
+    cols = [f"{c}/{a}" for c, a in CONFIGS]
+    rq1 = screen(adv[cols], table, feats.images, segs, n_boot=cfg.n_boot, seed=cfg.seed, task=task)
     ref, v = adv["/".join(REFERENCE[:2])].to_numpy(), outs["IQL"].v.to_numpy()
     eta = [dict(calibration=r.capitalize(), task=task, eta2=eta_squared(calibrate_chunks(ref, table, v, r), table.subtask.to_numpy()))
            for r in RULES]
-    return pd.DataFrame(rows), pd.DataFrame(eta)
+    return rq1, pd.DataFrame(eta)
 
 # %% ../nbs/13_study.ipynb #0d15f742
 def _collect(task, cfg, kind, n, policy=None):
@@ -248,19 +218,6 @@ def ablation_rows(task: str, rq1: pd.DataFrame, eta: pd.DataFrame) -> pd.DataFra
                          R_int=get("R_int"), R_prog=get("R_prog"), eta2=eta.set_index("calibration").eta2[rule.capitalize()]))
     return pd.DataFrame(rows)
 
-# %% ../nbs/13_study.ipynb #1fe7b8b5
-@contextmanager
-def stage_timer(rows: list, task: str, stage: str,
-                made=None,  # the stage's cached results: paths, or a folder of them; None: it caches nothing
-                log=print):
-    "Log `stage` and append its (task, stage, made_s, run_s) row to `rows` when the `with` block ends."
-    log(f"[{task}] {stage}")
-    t0 = time.time()
-    yield
-    run = time.time() - t0
-    if isinstance(made, Path): made = sorted(p for p in made.iterdir() if not p.name.endswith(".made.json"))
-    rows.append(dict(task=task, stage=stage, made_s=run if made is None else made_seconds(made), run_s=run))
-
 # %% ../nbs/13_study.ipynb #ca93ebd3
 def run_task(task: str, cfg: StudyConfig, work_dir, log=print) -> dict:
     "Every stage of one task (cached under `work_dir/task`); returns its output frames."
@@ -283,27 +240,11 @@ def run_task(task: str, cfg: StudyConfig, work_dir, log=print) -> dict:
             "vlm": vlm_summary(task, vlm, table) if vlm else pd.DataFrame(columns=VLM_COLUMNS)}
 
 # %% ../nbs/13_study.ipynb #3a67f75a
-def _task_job(args) -> dict:
-    "`run_task` in a worker process (one torch thread), logging through a queue."
-    task, cfg, work_dir, q = args
+def _one_thread():
+    "A task worker's set-up: one torch thread, no per-episode progress bars."
     from datasets.utils.logging import disable_progress_bar
     disable_progress_bar()
     torch.set_num_threads(1)
-    return run_task(task, cfg, work_dir, log=q.put)
-
-def _run_parallel(cfg: StudyConfig, work_dir, procs: int, log) -> list[dict]:
-    "`run_task` of every task, `procs` at a time in worker processes."
-    import multiprocessing as mp, queue
-    from dataclasses import replace
-    ctx = mp.get_context("spawn")
-    with ctx.Manager() as m, ctx.Pool(procs) as pool:
-        q, sub = m.Queue(), replace(cfg, workers=max(1, cfg.workers // procs))     # the workers left for each task's trials
-        jobs = [pool.apply_async(_task_job, ((t, sub, str(work_dir), q),)) for t in cfg.tasks]
-        while not all(j.ready() for j in jobs):
-            try: log(q.get(timeout=0.5))
-            except queue.Empty: pass
-        while not q.empty(): log(q.get())
-        return [j.get() for j in jobs]                                               # re-raises a task's error
 
 def run_study(cfg: StudyConfig | None = None,  # settings
               out_dir="data/sim",  # where the small outputs go
@@ -316,7 +257,9 @@ def run_study(cfg: StudyConfig | None = None,  # settings
     for t in cfg.tasks: sim.check_task(t)
     if not cfg.tasks or len(set(cfg.tasks)) < len(cfg.tasks): raise ValueError(f"tasks: need distinct task names, got {cfg.tasks}")
     procs = min(cfg.workers, len(cfg.tasks))
-    parts = _run_parallel(cfg, work_dir, procs, log) if procs > 1 else [run_task(t, cfg, work_dir, log) for t in cfg.tasks]
+    sub = replace(cfg, workers=max(1, cfg.workers // procs))                         # the workers left for trials
+    jobs = [(t, sub if procs > 1 else cfg, str(work_dir)) for t in cfg.tasks]
+    parts = process_map(run_task, jobs, procs, log, _one_thread) if procs > 1 else [run_task(*j, log=log) for j in jobs]
     res = {k: pd.concat([p[k] for p in parts], ignore_index=True) for k in parts[0]}
     wall = pd.DataFrame([dict(task="all", stage="wall", made_s=np.nan, run_s=time.time() - t0)])
     res["timings"] = pd.concat([res["timings"], wall], ignore_index=True)
