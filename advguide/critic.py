@@ -15,7 +15,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from fastcore.basics import patch
 from .advantage import mc_returns
-from .core import atomic_path, wrap_ddp
+from .core import atomic_path, unwrap, wrap_ddp
 from .embed import ChunkFeatures
 from .loop import device_rank, train_loop
 
@@ -284,6 +284,8 @@ def train_critic(table: pd.DataFrame,  # the chunk table
                          stop_at=stop_at, progress=progress, comment=lambda log: " ".join(f"{k} {v:.4f}" for k, v in log.items()),
                          wrap=(lambda: critic._distribute(device)) if world > 1 else None,
                          per_rank=True, drop=("updates", "checkpoint_every"))
+    for name in ("q", "v"):                                                        # no DDP wrapper outlives training
+        if getattr(critic, name) is not None: setattr(critic, name, unwrap(getattr(critic, name)))
     critic.data = data
     return critic, history
 

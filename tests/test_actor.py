@@ -81,10 +81,12 @@ DIST = textwrap.dedent('''
     dist = torch.distributed.is_initialized()
     if not dist or torch.distributed.get_rank() == 0:
         params = [p.detach().flatten().tolist() for p in actor.net.parameters()]
-        json.dump({"loss": h.loss.tolist(), "ess": h.ess.tolist(), "params": params}, open(out, "w"))
+        with open(out, "w") as f: json.dump({"loss": h.loss.tolist(), "ess": h.ess.tolist(), "params": params}, f)
     if dist:                                            # tear down together (a peer leaving early can abort gloo)
         torch.distributed.barrier()
         torch.distributed.destroy_process_group()
+        import os
+        os._exit(0)                                     # skip finalization: gloo's threads can abort an exiting process
 ''')
 
 def _free_port() -> int:

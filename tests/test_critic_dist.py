@@ -26,6 +26,7 @@ def worker(rank, world, port, ckpt, out, style="torchrun"):
     if rank == 0: torch.save({"params": gathered, "losses": losses}, out)
     dist.barrier()
     dist.destroy_process_group()                # tear down together (a peer leaving early can abort gloo)
+    os._exit(0)                                 # skip finalization: gloo's threads can abort an exiting process (~1 run in 16)
 
 def free_port():
     with socket.socket() as s:
@@ -61,7 +62,10 @@ critic, hist = train_critic(tab, feats, cfg, device="cpu", progress=False)
 flat = torch.cat([p.detach().flatten() for p in critic.q.parameters()])
 got = [torch.zeros_like(flat) for _ in range(dist.get_world_size())]; dist.all_gather(got, flat)
 if dist.get_rank() == 0: torch.save({"world": dist.get_world_size(), "params": got}, sys.argv[1])
-dist.barrier(); dist.destroy_process_group()
+dist.barrier()
+dist.destroy_process_group()
+import os
+os._exit(0)  # skip finalization: gloo's threads can abort an exiting process
 '''
 
 def test_accelerate_launch_runs_the_unchanged_script(tmp_path):

@@ -24,7 +24,10 @@ def worker(rank, world, port, out):
     loss = dist_weighted_loss(per_sample(m, X[sl], Y[sl]), W[sl])
     loss.backward()
     if rank == 0: torch.save([p.grad for p in m.module.parameters()], out)
+    dist.barrier()
     dist.destroy_process_group()
+    import os
+    os._exit(0)                                 # skip finalization: gloo's threads can abort an exiting process (~1 run in 16)
 
 def free_port():
     with socket.socket() as s:
