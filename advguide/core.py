@@ -20,7 +20,7 @@ import numpy as np
 __all__ = ['PRECISION_NAMES', 'MPI_ENV', 'FINGERPRINT_PARTS', 'atomic_path', 'atomic_dir', 'is_torch', 'to_numpy', 'like',
            'check_finite', 'as_1d', 'default_device', 'compute_device', 'precision_tag', 'launcher_env', 'rank_world',
            'rank_device', 'share', 'wrap_ddp', 'unwrap', 'config_key', 'cached', 'made_seconds', 'stage_timer',
-           'process_map', 'file_fingerprint', 'data_fingerprint']
+           'process_map', 'file_fingerprint', 'data_fingerprint', 'array_fingerprint']
 
 # %% ../nbs/00_core.ipynb #c0e00008
 def _umask() -> int:
@@ -304,4 +304,16 @@ def data_fingerprint(root,  # a LeRobot dataset folder
         for f in sorted(p for p in (root / part).rglob("*") if p.is_file() and not p.name.startswith(".")):
             h.update(f.relative_to(root).as_posix().encode() + b"\0")
             file_fingerprint(f, h)
+    return h.hexdigest()[:n]
+
+# %% ../nbs/00_core.ipynb #c0e00061
+def array_fingerprint(*arrays,  # numpy arrays, torch tensors, pandas columns, lists
+                      n: int = 16,  # hex digits kept
+                      ) -> str:
+    "A hash of the arrays' dtypes, shapes and contents."
+    h = hashlib.sha256()
+    for x in arrays:
+        a = np.ascontiguousarray(to_numpy(x))
+        h.update(f"{a.dtype.str}{a.shape}\0".encode())
+        h.update(repr(a.tolist()).encode() if a.dtype == object else a.data)
     return h.hexdigest()[:n]

@@ -13,9 +13,9 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 # %% auto #0
-__all__ = ['SOURCES', 'TABLE_COLUMNS', 'HUMAN_RULES', 'AGGS', 'DatasetError', 'read_info', 'read_episodes', 'read_frames',
-           'frame_layout', 'chunk_starts', 'chunk_human', 'aggregate', 'next_rows', 'load_chunks', 'chunk_summary',
-           'example_root', 'tour', 'frame_vectors', 'camera_features', 'check_roots']
+__all__ = ['SOURCES', 'TABLE_COLUMNS', 'HUMAN_RULES', 'AGGS', 'DatasetError', 'read_info', 'vector_keys', 'read_episodes',
+           'read_frames', 'frame_layout', 'chunk_starts', 'chunk_human', 'aggregate', 'next_rows', 'load_chunks',
+           'chunk_summary', 'example_root', 'tour', 'frame_vectors', 'camera_features', 'check_roots']
 
 # %% ../nbs/00_data.ipynb #90e05926
 class DatasetError(ValueError):
@@ -34,6 +34,42 @@ def read_info(root: str | Path) -> dict:
     if not str(info.get("codebase_version", "")).startswith("v3"):
         raise DatasetError(f"{root}: codebase_version {info.get('codebase_version')!r}; advguide reads LeRobot v3.x datasets")
     return info
+
+# %% ../nbs/00_data.ipynb #d7a0e002
+_FLOATS = ("float16", "float32", "float64")
+
+def _close(name: str, names) -> str:
+    "' (close: a, b)' for the names that look like `name`, or ''."
+    import difflib
+    near = difflib.get_close_matches(name, list(names), n=3, cutoff=0.6)
+    return f" (close: {', '.join(near)})" if near else ""
+
+def vector_keys(info: dict,  # a dataset's info.json (`read_info`)
+                state_key: str | None = None,  # the state feature; None: `observation.state`, else the only "state" vector
+                action_key: str | None = None,  # the action feature; None: `action`, else the only "action" vector
+                root="dataset",  # for messages
+                ) -> tuple[str, str]:
+    "The (state, action) feature names of a dataset, or a DatasetError that lists the candidates and the fix."
+    feats = info.get("features", {})
+    vectors = sorted(k for k, v in feats.items() if v.get("dtype") in _FLOATS and len(v.get("shape") or ()) == 1)
+    out = []
+    for given, default, word, arg in ((state_key, "observation.state", "state", "state_key"),
+                                      (action_key, "action", "action", "action_key")):
+        if given is not None:
+            if given not in feats: raise DatasetError(f"{root}: no feature {given!r} ({arg}){_close(given, feats)}")
+            if given not in vectors: raise DatasetError(f"{root}: feature {given!r} ({arg}) is not a float vector")
+            out.append(given)
+            continue
+        if default in vectors:
+            out.append(default)
+            continue
+        fits = [k for k in vectors if word in k.lower() and k not in out and not k.startswith("next.")]
+        if len(fits) != 1:
+            why = "several float vectors could be" if fits else "no float vector looks like"
+            raise DatasetError(f"{root}: no {default!r} feature and {why} the {word} ({fits or vectors}); "
+                               f"name it with {arg}=...")
+        out.append(fits[0])
+    return out[0], out[1]
 
 # %% ../nbs/00_data.ipynb #0054c779
 def _parquet_files(root: Path, sub: str) -> list[Path]:
