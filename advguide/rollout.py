@@ -212,6 +212,8 @@ def run_trials(policy,  # obs -> action chunk (H, 16); optional `reset(seed)`
               ) -> pd.DataFrame:
     "Closed-loop trials of `policy` on `task`, one per initial condition: trial records (validate with `load_trials`)."
     check_task(task)
+    if "conditions" in kw: raise TypeError("run_trials: `conditions` was removed; validate the records with "
+                                           "advguide.trials.load_trials(records, conditions=...)")
     sched = _schedule(schedule)
     if not len(sched): raise ValueError("schedule: no initial conditions")
     env, rows = make_env(task), []
