@@ -95,6 +95,8 @@ def bootstrap_mean(x,  # per-unit scores (events, pairs, trials)
     if not np.isfinite(x).all(): raise ValueError(f"sample has NaN or inf at unit {int(np.flatnonzero(~np.isfinite(x))[0])}")
     if method not in ("bca", "percentile"): raise ValueError(f"method must be 'bca' or 'percentile', got {method!r}")
     if not 0 < level < 1: raise ValueError(f"level must be in (0, 1), got {level!r}")
+    if isinstance(n_boot, bool) or not isinstance(n_boot, (int, np.integer)) or n_boot < 1:
+        raise ValueError(f"n_boot must be a whole number >= 1 (bootstrap resamples), got {n_boot!r}")
     if strata is not None and cluster is not None: raise ValueError("give strata= or cluster=, not both")
     rng, n = np.random.default_rng(seed), len(x)
     if strata is not None:

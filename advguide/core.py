@@ -199,6 +199,9 @@ def cached(path: Path,  # the result: a file (with a suffix) or a folder
     if path.exists():
         log(f"  cached  {path}")
         return path
+    for orphan in path.parent.glob(f".{path.name}.*"):                             # left by a killed earlier try
+        shutil.rmtree(orphan) if orphan.is_dir() else orphan.unlink()
+        log(f"  removed {orphan} (an unfinished earlier try)")
     t0 = time.time()
     with (atomic_path if path.suffix else atomic_dir)(path) as tmp: make(Path(tmp))
     dt = time.time() - t0
@@ -222,7 +225,8 @@ def stage_timer(rows: list, task: str, stage: str,
     t0 = time.time()
     yield
     run = time.time() - t0
-    if isinstance(made, Path): made = sorted(p for p in made.iterdir() if not p.name.endswith(".made.json"))
+    if isinstance(made, Path):                                                      # results, not sidecars or temporaries
+        made = sorted(p for p in made.iterdir() if not p.name.endswith(".made.json") and not p.name.startswith("."))
     rows.append(dict(task=task, stage=stage, made_s=run if made is None else made_seconds(made), run_s=run))
 
 # %% ../nbs/00_core.ipynb #c0e00053
