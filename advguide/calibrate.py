@@ -188,20 +188,43 @@ def save(self: Calibrator, path) -> Path:
     return Path(path)
 
 # %% ../nbs/07_calibrate.ipynb #48f01c40
-def from_dict(d: dict) -> Calibrator:
-    "A fitted `Calibrator` from `Calibrator.to_dict` output."
-    if d.get("format") != "advguide.Calibrator/1":
-        raise ValueError(f"not a saved advguide Calibrator (format {d.get('format')!r})")
-    cal = Calibrator(d["rule"], d["bins"], d["min_count"], d["floor"])
-    cal.sources, cal.mu, cal.scale = list(d["sources"]), np.array(d["loc"]), np.array(d["scale"])
-    if len(cal.mu) != len(cal.sources) * cal.bins: raise ValueError("saved calibrator is inconsistent: loc has the wrong length")
-    cal.stats, cal.source_stats = pd.DataFrame(d["stats"]), pd.DataFrame(d["source_stats"])
+def _numbers(d: dict, field: str, n: int, where: str, positive: bool = False) -> np.ndarray:
+    "Field `field` of a saved calibrator as `n` finite numbers (> 0 when `positive`), else a ValueError naming it."
+    v = d.get(field)
+    ok = isinstance(v, list) and len(v) == n and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
+    a = np.array(v, dtype=np.float64) if ok else None
+    if not ok or not np.isfinite(a).all() or (positive and not (a > 0).all()):
+        what = "finite numbers > 0" if positive else "finite numbers"
+        got = v if not isinstance(v, list) or len(v) <= 8 else f"a list of {len(v)}"
+        raise ValueError(f"{where}: field {field!r} must hold {n} {what} (one per source and bin), got {got!r}; "
+                         "the file is damaged or edited: fit and save the calibrator again")
+    return a
+
+def from_dict(d: dict, where: str = "saved calibrator") -> Calibrator:
+    "A fitted `Calibrator` from `Calibrator.to_dict` output, every field checked (`where` names the source in errors)."
+    if not isinstance(d, dict) or d.get("format") != "advguide.Calibrator/1":
+        raise ValueError(f"{where}: not a saved advguide Calibrator (format {d.get('format') if isinstance(d, dict) else None!r})")
+    miss = [k for k in ("rule", "bins", "min_count", "floor", "sources", "loc", "scale", "stats", "source_stats") if k not in d]
+    if miss: raise ValueError(f"{where}: missing field(s) {miss}; fit and save the calibrator again")
+    try: cal = Calibrator(d["rule"], d["bins"], d["min_count"], d["floor"])
+    except (TypeError, ValueError) as e: raise ValueError(f"{where}: {e}") from None
+    if not isinstance(d["sources"], list) or not d["sources"] or len(set(map(str, d["sources"]))) < len(d["sources"]):
+        raise ValueError(f"{where}: field 'sources' must be a non-empty list of distinct source labels, got {d['sources']!r}")
+    n = len(d["sources"]) * cal.bins
+    cal.sources, cal.mu, cal.scale = list(d["sources"]), _numbers(d, "loc", n, where), _numbers(d, "scale", n, where, positive=True)
+    try: cal.stats, cal.source_stats = pd.DataFrame(d["stats"]), pd.DataFrame(d["source_stats"])
+    except (TypeError, ValueError) as e: raise ValueError(f"{where}: fields 'stats'/'source_stats' are not tables: {e}") from None
     return cal
 
 @patch(cls_method=True)
 def load(cls: Calibrator, path) -> Calibrator:
-    "Load a calibrator written by `Calibrator.save`: `Calibrator.load(path)`."
-    return from_dict(json.loads(Path(path).read_text()))
+    "Load a calibrator written by `Calibrator.save`: `Calibrator.load(path)`; a damaged file is refused naming it."
+    p = Path(path)
+    if not p.is_file(): raise ValueError(f"{p}: no such calibrator file")
+    try: d = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{p}: not a readable calibrator JSON file ({e}); it is damaged: fit and save the calibrator again") from None
+    return from_dict(d, str(p))
 
 # %% ../nbs/07_calibrate.ipynb #9de9465c
 def calibrate_chunks(adv: np.ndarray,  # advantage per chunk-table row

@@ -12,8 +12,8 @@ from .bootstrap import CI, bootstrap_mean
 from .core import as_1d
 
 # %% auto #0
-__all__ = ['Diagnostic', 'takeover_events', 'r_int', 'segment_windows', 'segment_means', 'r_prog', 'eta_squared', 'gt_labels',
-           'gt_auc', 'diagnostic_row', 'screen']
+__all__ = ['Diagnostic', 'check_boot', 'takeover_events', 'r_int', 'segment_windows', 'segment_means', 'r_prog', 'eta_squared',
+           'gt_labels', 'gt_auc', 'diagnostic_row', 'screen']
 
 # %% ../nbs/06_diagnostics.ipynb #0ce68260
 @dataclass
@@ -31,11 +31,34 @@ def _score(hi: np.ndarray, lo: np.ndarray) -> np.ndarray:
     "1 where hi > lo, 1/2 on ties, 0 otherwise."
     return (hi > lo) + 0.5 * (hi == lo)
 
+# %% ../nbs/06_diagnostics.ipynb #8be4bd21
+def _check_order(table: pd.DataFrame, name: str = "table"):
+    "Refuse a chunk table whose episodes are not contiguous or (with a `t` column) not in increasing time order."
+    ep = table.episode.to_numpy()
+    runs = np.r_[True, ep[1:] != ep[:-1]]
+    if runs.sum() != len(pd.unique(ep)):
+        e = ep[np.flatnonzero(runs)][pd.Series(ep[np.flatnonzero(runs)]).duplicated().to_numpy()][0]
+        raise ValueError(f"{name}: the rows of episode {e} are not contiguous; sort the table by episode and t first")
+    if "t" in table.columns:
+        t = pd.to_numeric(table.t, errors="coerce").to_numpy(np.float64)
+        bad = ~runs[1:] & ~(t[1:] > t[:-1])
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0]) + 1
+            raise ValueError(f"{name}: rows are not in time order within episode {ep[i]} (row {i}: t={t[i]:g} after t={t[i - 1]:g}); "
+                             "sort the table by episode and t first")
+
+def check_boot(n_boot, level: float = 0.95):
+    "Refuse a bootstrap setting that cannot give a CI: `n_boot` a whole number >= 1, `level` in (0, 1)."
+    if isinstance(n_boot, bool) or not isinstance(n_boot, (int, np.integer)) or n_boot < 1:
+        raise ValueError(f"n_boot must be a whole number >= 1 (bootstrap resamples), got {n_boot!r}")
+    if isinstance(level, (str, bytes)) or not 0 < level < 1: raise ValueError(f"level must be in (0, 1), got {level!r}")
+
 # %% ../nbs/06_diagnostics.ipynb #718a612e
 def takeover_events(table: pd.DataFrame) -> pd.DataFrame:
     "Takeover events of a chunk table: episode, first takeover row, takeover/policy run lengths, window length w."
     for c in ("episode", "human", "source"):
         if c not in table.columns: raise ValueError(f"table: missing column {c!r}")
+    _check_order(table)
     ep, h = table.episode.to_numpy(), table.human.to_numpy(bool)
     new = np.r_[True, (ep[1:] != ep[:-1]) | (h[1:] != h[:-1])]
     start = np.flatnonzero(new)
@@ -62,6 +85,7 @@ def r_int(adv,  # advantage per chunk-table row
          ) -> Diagnostic:
     "R_int: fraction of takeover events whose takeover window has the higher mean advantage."
     a = as_1d("adv", adv, len(table), dtype=np.float64, of="the chunk table has")
+    if ci: check_boot(n_boot, level)
     ev = takeover_events(table)
     skipped = int((ev.w == 0).sum())
     ev = ev[ev.w > 0].reset_index(drop=True)
@@ -126,6 +150,25 @@ def _match(segments: pd.DataFrame, emb: np.ndarray, seg_adv: np.ndarray):
     for side in ("stalled", "advancing"): pt[f"{side}_episode"] = segments.episode.to_numpy()[pt[f"{side}_seg"].to_numpy(int)]
     return pt, pd.DataFrame(per)
 
+# %% ../nbs/06_diagnostics.ipynb #08527c19
+def _check_segments(seg: pd.DataFrame, n: int):
+    "Refuse segments with rows that are not whole numbers, outside 0..n-1, reversed, or with an unknown status."
+    for c in ("row_start", "row_end"):
+        v = pd.to_numeric(seg[c], errors="coerce").to_numpy(np.float64)
+        bad = ~np.isfinite(v) | (v != np.round(v))
+        if bad.any(): raise ValueError(f"segments: {c} {seg[c].iloc[np.flatnonzero(bad)[0]]!r} of segment {int(np.flatnonzero(bad)[0])} "
+                                       "is not a whole row number")
+        if (v < 0).any(): raise ValueError(f"segments: {c} {v[v < 0][0]:g} of segment {int(np.flatnonzero(v < 0)[0])} is negative; "
+                                           "rows count from 0")
+        if (v >= n).any(): raise ValueError(f"adv has {n} rows but segments reach row {int(v.max())}")
+    rev = seg.row_end.to_numpy(np.int64) < seg.row_start.to_numpy(np.int64)
+    if rev.any():
+        i = int(np.flatnonzero(rev)[0])
+        raise ValueError(f"segments: segment {i} ends before it starts (row_start {seg.row_start.iloc[i]}, row_end {seg.row_end.iloc[i]})")
+    bad = ~seg.status.isin(["advancing", "stalled"])
+    if bad.any(): raise ValueError(f"segments: unknown status {seg.status[bad].iloc[0]!r} at segment {int(np.flatnonzero(bad)[0])}; "
+                                   "use 'advancing' or 'stalled' (lower case)")
+
 # %% ../nbs/06_diagnostics.ipynb #da4937ff
 def r_prog(adv,  # advantage per chunk-table row
            segments: pd.DataFrame,  # segments with row_start/row_end/status/subtask/episode (advguide.segment)
@@ -141,8 +184,8 @@ def r_prog(adv,  # advantage per chunk-table row
     for c in ("episode", "subtask", "status", "row_start", "row_end"):
         if c not in seg.columns: raise ValueError(f"segments: missing column {c!r}")
     a = as_1d("adv", adv, dtype=np.float64)
-    if len(seg) and seg.row_end.max() >= len(a):
-        raise ValueError(f"adv has {len(a)} rows but segments reach row {seg.row_end.max()}")
+    if ci: check_boot(n_boot, level)
+    _check_segments(seg, len(a))
     emb = np.asarray(embeddings, dtype=np.float64).reshape(len(embeddings), -1)
     if len(emb) != len(seg): raise ValueError(f"embeddings has {len(emb)} rows, segments has {len(seg)}")
     if not np.isfinite(emb).all():
@@ -168,6 +211,7 @@ def r_prog(adv,  # advantage per chunk-table row
 def _groups(z, subtask) -> tuple[np.ndarray, np.ndarray, int]:
     "Checked z (float) and group ids (subtask + 1, so unknown = 0), and the number of unknown rows."
     zz = as_1d("z", z, dtype=np.float64)
+    if len(zz) == 0: raise ValueError("eta_squared: z is empty; give one calibrated advantage per row (and its subtask)")
     g = np.asarray(subtask)
     if len(g) != len(zz): raise ValueError(f"subtask has {len(g)} rows, z has {len(zz)}")
     if g.dtype.kind not in "iu": raise ValueError(f"subtask must hold integer ids (-1 = unknown), got dtype {g.dtype}")
@@ -227,6 +271,7 @@ def gt_auc(adv,  # advantage per chunk-table row
            seed: int = 0,  # seed of the resampling
           ) -> dict:
     "AUC of `adv` between advancing (+1) and stalled (−1) chunks, with a percentile bootstrap CI over episodes."
+    check_boot(n_boot)
     a, lab, ep = np.asarray(adv, float), np.asarray(labels), np.asarray(episode)
     pos, neg = lab == 1, lab == -1
     out = {"value": np.nan, "low": np.nan, "high": np.nan, "units": int((pos | neg).sum())}
@@ -263,6 +308,7 @@ def screen(adv: pd.DataFrame,  # one column per construction, named "critic/adva
            **base,  # more columns of every row (e.g. task="transfer")
            ) -> pd.DataFrame:
     "Stage I: R_int, R_prog per segment set and (with ground truth) GT of every construction, one row each with its CI."
+    check_boot(n_boot)                                                   # else every row would be an "undefined" NaN
     emb = {k: segment_means(images.reshape(len(table), -1), s) for k, s in segments.items()}
     labels = gt_labels(table) if "completed" in table else None
     rows = []

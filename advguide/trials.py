@@ -4,13 +4,14 @@
 
 # %% ../nbs/10_trials.ipynb #5211108c
 from __future__ import annotations
-import itertools
+import csv, io, itertools
 from dataclasses import dataclass
 from decimal import Decimal, ROUND_HALF_UP
 from pathlib import Path
 import numpy as np
 import pandas as pd
 from .bootstrap import CI, bca_interval, bootstrap_mean
+from .diagnostics import check_boot
 
 # %% auto #0
 __all__ = ['CONDITIONS', 'TASKS', 'TERMINATIONS', 'TRIAL_COLUMNS', 'SCHEDULE_COLUMNS', 'CONTRASTS', 'LOWER_IS_BETTER',
@@ -45,13 +46,29 @@ def _at(df: pd.DataFrame, bad) -> str:
     r = df.iloc[i]
     return f"row {i} (" + ", ".join(f"{c} {_py(r[c])!r}" for c in ("task", "condition", "trial") if c in df.columns) + ")"
 
+def _read_csv(p: Path) -> pd.DataFrame:
+    "A CSV file of records, refusing an empty file, one cut mid-row, or one with a header only."
+    redo = "rerun the trials that wrote it (a cached study stage: delete the file and run again)"
+    text = p.read_text(errors="replace")
+    if not text.strip(): raise ValueError(f"{p}: the file is empty (no header, no rows); {redo}")
+    try: df = pd.read_csv(io.StringIO(text))
+    except pd.errors.ParserError as e: raise ValueError(f"{p}: not a well-formed CSV ({e}); {redo}") from None
+    lines = text.rstrip("\n").split("\n")
+    if not text.endswith("\n") and len(lines) > 1 and len(next(csv.reader([lines[-1]]), [])) < len(df.columns):
+        raise ValueError(f"{p}: the file is cut mid-row (its last line has fewer than {len(df.columns)} fields): "
+                         f"it was not written completely; {redo}")
+    if df.empty: raise ValueError(f"{p}: the file has a header but no records; {redo}")
+    return df
+
 def _read(src) -> pd.DataFrame:
-    "A copy of a DataFrame, or a .csv / .parquet file read."
+    "A copy of a DataFrame, or a .csv / .parquet file read (a damaged file is refused, naming it)."
     if isinstance(src, pd.DataFrame): return src.copy()
     p = Path(src)
-    if p.suffix == ".csv": return pd.read_csv(p)
-    if p.suffix in (".parquet", ".pq"): return pd.read_parquet(p)
-    raise ValueError(f"{p}: trial records must be a DataFrame or a .csv / .parquet file")
+    if p.suffix not in (".csv", ".parquet", ".pq"): raise ValueError(f"{p}: trial records must be a DataFrame or a .csv / .parquet file")
+    if not p.is_file(): raise ValueError(f"{p}: no such file")
+    if p.suffix == ".csv": return _read_csv(p)
+    try: return pd.read_parquet(p)
+    except Exception as e: raise ValueError(f"{p}: not a readable parquet file ({type(e).__name__}: {e}); rewrite it") from None
 
 def _whole(df: pd.DataFrame, col: str) -> np.ndarray:
     "Column `col` as int64, checked to hold whole numbers."
@@ -101,6 +118,10 @@ def load_trials(src,  # trial records: a DataFrame or a .csv / .parquet path
                 success_only: bool = False,  # records carry success only (no completed / n_subtasks / termination)
                ) -> pd.DataFrame:
     "Validated trial records, one row per trial, with `progress = completed / n_subtasks` added."
+    if not isinstance(src, pd.DataFrame):                                # a file: its errors name it
+        df = _read(src)
+        try: return load_trials(df, conditions, success_only)
+        except ValueError as e: raise ValueError(f"{src}: {e}") from None
     df = _read(src).reset_index(drop=True)
     need = ("task", "condition", "trial", "success") + (() if success_only else ("completed", "n_subtasks", "termination"))
     for c in need + (("completed", "n_subtasks") if {"completed", "n_subtasks"} & set(df.columns) else ()):
@@ -179,6 +200,7 @@ def trial_table(trials: pd.DataFrame,  # validated trial records (`load_trials`)
                 seed: int = 0,  # seed; each interval uses its own child seed
                ) -> pd.DataFrame:
     "Tidy table: mean progress and success per condition x task and their task Mean, with percentile, BCa and Wilson CIs."
+    check_boot(n_boot, level)
     metrics = [m for m in ("progress", "success") if m in trials.columns]
     conds, tasks = _order(trials.condition, CONDITIONS), _order(trials.task, TASKS)
     seeds, rows = iter(_seeds(seed, len(metrics) * len(conds) * (len(tasks) + 1))), []
@@ -235,6 +257,7 @@ def contrast(trials: pd.DataFrame,  # validated trial records
              n_boot: int = 10_000, level: float = 0.95, method: str = "bca", seed: int = 0,  # bootstrap settings
             ) -> Contrast:
     "Bootstrap CI of a − b in mean progress or success, paired on init_id when the schedule matches the trials."
+    check_boot(n_boot, level)
     if metric not in ("progress", "success") or metric not in trials.columns:
         raise ValueError(f"metric: no column {metric!r} (progress or success) in the trial records")
     d = trials if task is None else trials[trials.task == task]
@@ -387,6 +410,7 @@ def alignment(diag: pd.DataFrame,  # condition, task and the diagnostic column
               n_boot: int = 10_000, level: float = 0.95, method: str = "percentile", seed: int = 0,  # bootstrap over cells
              ) -> Alignment:
     "Kendall tau between a diagnostic (oriented higher-is-better) and an outcome across cells, with a bootstrap CI over cells."
+    check_boot(n_boot, level)
     from scipy.stats import kendalltau
     lib = LOWER_IS_BETTER.get(diagnostic) if lower_is_better is None else lower_is_better
     if lib is None: raise ValueError(f"lower_is_better: say which way {diagnostic!r} points (known: {list(LOWER_IS_BETTER)})")
