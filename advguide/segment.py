@@ -16,7 +16,8 @@ from .data import check_roots
 # %% auto #0
 __all__ = ['SEGMENT_COLUMNS', 'SCHEMA', 'log', 'VLM_COLUMNS', 'Segment', 'label_status', 'segments_frame', 'segments_from_stages',
            'segments_from_csv', 'agreement', 'ReplyError', 'parse_reply', 'EpisodeInput', 'build_messages', 'VLMConfig',
-           'Failure', 'VLMSegmenter', 'LocalVLMSegmenter', 'episode_inputs', 'vlm_segments', 'vlm_summary']
+           'Failure', 'VLMConfigError', 'VLMSegmenter', 'LocalVLMSegmenter', 'episode_inputs', 'vlm_segments',
+           'vlm_summary']
 
 # %% ../nbs/05_segment.ipynb #8d19c684
 SEGMENT_COLUMNS = ("episode", "subtask", "start", "end", "status", "row_start", "row_end")
@@ -187,6 +188,9 @@ class Failure:
     attempts: int
     error: str
 
+class VLMConfigError(ValueError):
+    "A setting that would fail every episode (no key, a refused key, a base URL without a scheme): it stops the run."
+
 # %% ../nbs/05_segment.ipynb #c1e06252
 class VLMSegmenter:
     "Segment episodes with an OpenAI-compatible chat VLM; validated, retried, cached."
@@ -197,16 +201,38 @@ class VLMSegmenter:
         if not self.model: raise ValueError("no VLM model: set VLMConfig.model or $ADVGUIDE_VLM_MODEL")
         self._client = None
 
+    def _scrub(self, text: str) -> str:
+        "`text` with the API key and any bearer token replaced (error bodies may echo the Authorization header)."
+        key = os.environ.get(self.cfg.api_key_env) or ""
+        text = re.sub(r"(?i)(bearer\s+)[^\s'\",}]+", r"\1[hidden]", str(text))
+        return text.replace(key, "[API key hidden]") if len(key) >= 4 else text
+
+    def _base_url(self) -> str | None:
+        "The endpoint's base URL, checked to be an http(s) URL before any request."
+        from urllib.parse import urlparse
+        url = self.cfg.base_url or os.environ.get("ADVGUIDE_VLM_BASE_URL")
+        if url and (urlparse(url).scheme not in ("http", "https") or not urlparse(url).netloc):
+            where = "VLMConfig.base_url" if self.cfg.base_url else "$ADVGUIDE_VLM_BASE_URL"
+            raise VLMConfigError(f"{where} {url!r} is not an http(s) URL: give it with its scheme, e.g. 'http://{url}'")
+        return url
+
     def _complete(self, messages: list[dict]) -> str:
         "One chat completion; returns the reply text."
+        import openai
         if self._client is None:
-            from openai import OpenAI
-            key = os.environ.get(self.cfg.api_key_env)
-            if not key: raise ValueError(f"no API key: set ${self.cfg.api_key_env}")
-            self._client = OpenAI(api_key=key, base_url=self.cfg.base_url or os.environ.get("ADVGUIDE_VLM_BASE_URL"),
-                                  timeout=self.cfg.timeout, max_retries=0)
-        r = self._client.chat.completions.create(model=self.model, messages=messages, temperature=self.cfg.temperature,
-                                                 response_format={"type": "json_object"})
+            key, url = os.environ.get(self.cfg.api_key_env), self._base_url()
+            if not key: raise VLMConfigError(f"no API key: set ${self.cfg.api_key_env}")
+            self._client = openai.OpenAI(api_key=key, base_url=url, timeout=self.cfg.timeout, max_retries=0)
+        try: r = self._client.chat.completions.create(model=self.model, messages=messages, temperature=self.cfg.temperature,
+                                                      response_format={"type": "json_object"})
+        except (openai.AuthenticationError, openai.PermissionDeniedError) as e:
+            raise VLMConfigError(f"the VLM endpoint {self._client.base_url} refused the request with HTTP {e.status_code} "
+                                 f"({self._scrub(e)[:200]}): check the key in ${self.cfg.api_key_env} and its access to "
+                                 f"model {self.model!r}; stopping (no episode can be segmented)") from None
+        except json.JSONDecodeError as e: r = str(e.doc)                 # JSON declared, something else sent
+        if isinstance(r, str) or not getattr(r, "choices", None):
+            raise RuntimeError(f"the endpoint answered HTTP 200 without a chat-completions JSON reply (got {str(r)[:60]!r}): "
+                               "is the base URL the API root (e.g. http://host:8000/v1)?")
         return r.choices[0].message.content
 
 # %% ../nbs/05_segment.ipynb #eef6e3eb
@@ -221,24 +247,38 @@ def _atomic_write(path: Path, obj):
     "Write `obj` as JSON to `path` atomically."
     with atomic_path(path) as tmp: tmp.write_text(json.dumps(obj))
 
+@patch
+def _read_cache(self: VLMSegmenter, path: Path, ep: EpisodeInput) -> list[dict] | None:
+    "The validated cached segments at `path`; None (the file moved aside) when it is unreadable or invalid."
+    try:
+        obj = json.loads(path.read_text())
+        return parse_reply(json.dumps({"segments": obj["segments"]}), ep.n_chunks, len(self.subtasks))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, TypeError, KeyError, ReplyError) as e:
+        bad = path.with_name(f"{path.name}.bad-{time.strftime('%Y%m%dT%H%M%S')}")
+        path.replace(bad)
+        log.warning("episode %s: cached reply %s is invalid (%s: %s); moved aside to %s, asking the VLM again",
+                    ep.episode, path, type(e).__name__, e, bad.name)
+        return None
+
 # %% ../nbs/05_segment.ipynb #a7b6b446
 @patch
 def segment_episode(self: VLMSegmenter, ep: EpisodeInput) -> list[Segment] | Failure:
     "Segments of one episode, from the cache or the VLM; a `Failure` after the last failed attempt."
     messages = build_messages(ep, self.task, self.subtasks)
     path = self._cache_path(ep, messages)
-    if path is not None and path.is_file(): segs = json.loads(path.read_text())["segments"]
-    else:
-        segs, err = None, ""
+    segs = self._read_cache(path, ep) if path is not None and path.is_file() else None
+    if segs is None:
+        err = ""
         for attempt in range(self.cfg.max_attempts):
             if attempt: time.sleep(self.cfg.backoff * 2 ** (attempt - 1))
             try:
                 segs = parse_reply(self._complete(messages), ep.n_chunks, len(self.subtasks))
                 break
             except ReplyError as e: err = f"invalid reply: {e}"
-            except ValueError: raise                           # configuration errors (no key, ...) stop the run
+            except VLMConfigError: raise                        # configuration errors (no key, a refused key, ...) stop the run
             except Exception as e:
-                err = f"{type(e).__name__}: {getattr(e, 'status_code', '') or ''} {str(e)[:200]}".strip()
+                code = getattr(e, "status_code", None)
+                err = f"{type(e).__name__}: {f'{code} ' if code else ''}{self._scrub(e)[:200]}"
             log.warning("episode %s attempt %d failed: %s", ep.episode, attempt + 1, err)
         if segs is None: return Failure(ep.episode, self.cfg.max_attempts, err)
         if path is not None: _atomic_write(path, {"episode": ep.episode, "model": self.model, "segments": segs})
@@ -274,7 +314,7 @@ class LocalVLMSegmenter(VLMSegmenter):
             self._proc = AutoProcessor.from_pretrained(self.path, local_files_only=True)
             model = AutoModelForImageTextToText.from_pretrained(self.path, local_files_only=True, dtype=dtype)
             self._model = model.to(self.device).eval()
-        except OSError as e: raise ValueError(f"cannot load a local VLM from {self.path}: {e}") from None   # stops the run
+        except OSError as e: raise VLMConfigError(f"cannot load a local VLM from {self.path}: {e}") from None   # stops the run
 
 # %% ../nbs/05_segment.ipynb #2b023aca
 def _to_template(messages: list[dict]):

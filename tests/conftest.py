@@ -6,7 +6,8 @@ import json, threading
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 class ChatEndpoint:
-    "An OpenAI-compatible /v1/chat/completions server on loopback: `reply(body)` gives (HTTP status, message text)."
+    """An OpenAI-compatible /v1/chat/completions server on loopback: `reply(body)` gives (HTTP status, message text), or
+    (HTTP status, raw body bytes, content type) to send a body as it is."""
     def __init__(self, reply):
         srv, self.requests, self.reply = self, [], reply
         class H(BaseHTTPRequestHandler):
@@ -14,15 +15,15 @@ class ChatEndpoint:
             def do_POST(self):
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
                 srv.requests.append({"path": self.path, "auth": self.headers.get("Authorization"), "body": body})
-                status, text = srv.reply(body)
+                status, text, *raw = srv.reply(body)     # (status, text) or (status, raw body bytes, content type)
                 out = {"error": {"message": text, "type": "server_error"}} if status != 200 else {
                     "id": "c1", "object": "chat.completion", "created": 0, "model": body["model"],
                     "choices": [{"index": 0, "message": {"role": "assistant", "content": text}, "finish_reason": "stop"}],
                     "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2}}
-                data = json.dumps(out).encode()
+                data = text if raw else json.dumps(out).encode()
                 try:
                     self.send_response(status)
-                    self.send_header("Content-Type", "application/json")
+                    self.send_header("Content-Type", raw[0] if raw else "application/json")
                     self.send_header("Content-Length", str(len(data)))
                     self.end_headers()
                     self.wfile.write(data)

@@ -86,3 +86,46 @@ def test_missing_key_or_model_is_a_clear_error(server, episode, tmp_path, monkey
     s = VLMSegmenter("t", ["a"], VLMConfig(model="m", api_key_env="NO_SUCH_KEY", base_url=server.url, max_attempts=1))
     with pytest.raises(ValueError, match=r"no API key: set \$NO_SUCH_KEY"): s.segment_episode(episode)
     assert server.requests == []
+
+def test_a_key_echoed_by_the_endpoint_is_hidden_in_failures_and_logs(server, episode, tmp_path, monkeypatch, caplog):
+    server.reply = lambda body: (500, f"bad upstream; you sent Authorization: Bearer {KEY}")
+    with caplog.at_level(logging.WARNING, logger="advguide.segment"):
+        out = seg(server, tmp_path, monkeypatch, max_attempts=2).segment_episode(episode)
+    assert isinstance(out, Failure) and "500" in out.error and "Bearer [hidden]" in out.error
+    assert KEY not in out.error and KEY not in caplog.text and KEY[:12] not in caplog.text and "attempt 2 failed" in caplog.text
+
+@pytest.mark.parametrize("status", [401, 403])
+def test_a_refused_key_stops_the_run_at_the_first_request(server, episode, tmp_path, monkeypatch, status):
+    from advguide.segment import VLMConfigError
+    server.reply = lambda body: (status, f"invalid key {KEY}")
+    s = seg(server, tmp_path, monkeypatch)
+    with pytest.raises(VLMConfigError, match=f"refused the request with HTTP {status}") as e: s.segment([episode] * 3)
+    assert len(server.requests) == 1 and KEY not in str(e.value) and "TEST_VLM_KEY" in str(e.value)
+
+def test_a_base_url_without_a_scheme_is_refused_before_any_request(server, episode, tmp_path, monkeypatch):
+    from advguide.segment import VLMConfigError
+    s = seg(server, tmp_path, monkeypatch)
+    s.cfg.base_url = server.url.removeprefix("http://")
+    with pytest.raises(VLMConfigError, match="is not an http.s. URL: give it with its scheme"): s.segment([episode] * 2)
+    assert server.requests == []
+
+def test_html_with_http_200_is_a_failure_of_that_episode_not_of_the_run(server, episode, tmp_path, monkeypatch):
+    server.reply = lambda body: (200, b"<html><body>login</body></html>", "text/html")
+    segs, fails = seg(server, tmp_path, monkeypatch, max_attempts=2).segment([episode])
+    assert segs == [] and len(fails) == 1 and "without a chat-completions JSON reply" in fails[0].error
+    server.reply = lambda body: (200, b"<html>not json</html>", "application/json")
+    out = seg(server, tmp_path, monkeypatch, max_attempts=1).segment_episode(episode)
+    assert isinstance(out, Failure) and "is the base URL the API root" in out.error and "<html>not json" in out.error
+
+def test_a_cached_reply_is_validated_again_and_a_bad_file_is_asked_again(server, episode, tmp_path, monkeypatch):
+    server.script = [("reply", json.dumps(GOOD))] * 3
+    first = seg(server, tmp_path, monkeypatch).segment_episode(episode)
+    f = next((tmp_path / "cache").glob("*.json"))
+    obj = json.loads(f.read_text())
+    obj["segments"][1].update(subtask=9, end=50)                                # edited on disk
+    f.write_text(json.dumps(obj))
+    assert seg(server, tmp_path, monkeypatch).segment_episode(episode) == first and len(server.requests) == 2
+    f.write_text(f.read_text()[:25])                                            # truncated
+    segs, fails = seg(server, tmp_path, monkeypatch).segment([episode])
+    assert fails == [] and len(segs) == 2 and len(server.requests) == 3
+    assert len(list((tmp_path / "cache").glob("*.json.bad-*"))) >= 1 and json.loads(f.read_text())["segments"] == GOOD["segments"]
