@@ -31,7 +31,7 @@ def _score(hi: np.ndarray, lo: np.ndarray) -> np.ndarray:
     "1 where hi > lo, 1/2 on ties, 0 otherwise."
     return (hi > lo) + 0.5 * (hi == lo)
 
-# %% ../nbs/06_diagnostics.ipynb #8be4bd21
+# %% ../nbs/06_diagnostics.ipynb #c63d50ed
 def _check_order(table: pd.DataFrame, name: str = "table"):
     "Refuse a chunk table whose episodes are not contiguous or (with a `t` column) not in increasing time order."
     ep = table.episode.to_numpy()
@@ -150,13 +150,13 @@ def _match(segments: pd.DataFrame, emb: np.ndarray, seg_adv: np.ndarray):
     for side in ("stalled", "advancing"): pt[f"{side}_episode"] = segments.episode.to_numpy()[pt[f"{side}_seg"].to_numpy(int)]
     return pt, pd.DataFrame(per)
 
-# %% ../nbs/06_diagnostics.ipynb #08527c19
+# %% ../nbs/06_diagnostics.ipynb #00a621bf
 def _check_segments(seg: pd.DataFrame, n: int):
     "Refuse segments with rows that are not whole numbers, outside 0..n-1, reversed, or with an unknown status."
     for c in ("row_start", "row_end"):
         v = pd.to_numeric(seg[c], errors="coerce").to_numpy(np.float64)
         bad = ~np.isfinite(v) | (v != np.round(v))
-        if bad.any(): raise ValueError(f"segments: {c} {seg[c].iloc[np.flatnonzero(bad)[0]]!r} of segment {int(np.flatnonzero(bad)[0])} "
+        if bad.any(): raise ValueError(f"segments: {c} {seg[c].tolist()[np.flatnonzero(bad)[0]]!r} of segment {int(np.flatnonzero(bad)[0])} "
                                        "is not a whole row number")
         if (v < 0).any(): raise ValueError(f"segments: {c} {v[v < 0][0]:g} of segment {int(np.flatnonzero(v < 0)[0])} is negative; "
                                            "rows count from 0")
