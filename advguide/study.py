@@ -4,13 +4,13 @@
 
 # %% ../nbs/13_study.ipynb #8aaab858
 from __future__ import annotations
-import json, time
+import functools, json, multiprocessing as mp, time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from .core import atomic_path, cached, config_key, process_map, stage_timer
+from .core import atomic_path, cached, config_key, data_fingerprint, made_seconds, process_map, stage_timer
 from .embed import ChunkFeatures, BlobEncoder, chunk_obs
 from .critic import CriticConfig, train_critic, critic_outputs
 from .advantage import CONFIGS, construct
@@ -22,8 +22,8 @@ from .trials import alignment, load_trials
 from . import expert, rollout, sim
 
 # %% auto #0
-__all__ = ['MAIN', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'StudyConfig', 'tiny_study',
-           'seeds', 'stage_key', 'stage_path', 'diagnose', 'stage_data', 'critic_config', 'stage_critics',
+__all__ = ['MAIN', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS', 'StudyConfig',
+           'tiny_study', 'seeds', 'stage_key', 'stage_path', 'diagnose', 'stage_data', 'critic_config', 'stage_critics',
            'condition_z', 'stage_actors', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'findings']
 
 # %% ../nbs/13_study.ipynb #bca2e145
@@ -85,15 +85,18 @@ STAGES = {  # stage -> (the settings it depends on, the stages it is made from)
     "actors": (("n", "gamma", "pixels", "sample_stride", "post_updates", "actor_batch", "actor_hidden", "actor_layers", "seed"), ("critics",)),
     "trials": (("n_trials", "image_every", "execute", "pixels", "seed"), ("actors",))}
 UNCACHED = ("tasks", "n_boot", "workers", "vlm", "vlm_frames")  # settings no cached stage depends on
+READS = {"sft": ("demo",), "critics": ("demo", "rollout", "takeover"), "actors": ("demo", "rollout", "takeover")}  # datasets read
 
-def stage_key(cfg: StudyConfig, stage: str) -> str:
-    "A short hash of `stage`'s settings and of the keys of the stages it is made from."
-    fields, up = STAGES[stage]
-    return config_key({"stage": stage, **{f: getattr(cfg, f) for f in fields}, "from": [stage_key(cfg, u) for u in up]}, n=10)
+def stage_key(cfg: StudyConfig, stage: str, data: dict | None = None) -> str:  # data: dataset stage -> its `data_fingerprint`
+    "A short hash of `stage`'s settings, of the keys of the stages it is made from and of the datasets it reads."
+    (fields, up), fp = STAGES[stage], [(data or {}).get(d) for d in READS.get(stage, ())]
+    if None in fp: raise ValueError(f"stage_key: {stage!r} reads the datasets {READS[stage]}: pass their fingerprints as data=")
+    return config_key({"stage": stage, **{f: getattr(cfg, f) for f in fields}, "from": [stage_key(cfg, u, data) for u in up], "data": fp}, n=10)
 
-def stage_path(work: Path, cfg: StudyConfig, stage: str, suffix: str = "") -> Path:
-    "Where `stage` is cached under a task's work folder: `<stage>-<key><suffix>`."
-    return Path(work) / f"{stage}-{stage_key(cfg, stage)}{suffix}"
+def stage_path(work: Path, cfg: StudyConfig, stage: str, suffix: str = "", data=None) -> Path:
+    "Where `stage` is cached under a task's work folder: `<stage>-<key><suffix>`; `data`: the dataset roots made so far or their fingerprints."
+    fp = data if isinstance(data, dict) or data is None else dict(zip(("demo", "rollout", "takeover"), map(data_fingerprint, data)))
+    return Path(work) / f"{stage}-{stage_key(cfg, stage, fp)}{suffix}"
 
 # %% ../nbs/13_study.ipynb #667cb72b
 def diagnose(task: str, table: pd.DataFrame, feats: ChunkFeatures, adv: pd.DataFrame, outs: dict, cfg: StudyConfig,
@@ -127,10 +130,10 @@ def stage_data(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[list
         t = rollout.load_sim(demo)
         data, _ = frame_samples([demo], t, enc, stride=cfg.sample_stride)
         save_actor(train_actor(data, _actor_cfg(cfg), progress=False)[0], p)
-    actor = load_actor(cached(stage_path(work, cfg, "sft", ".pt"), sft, log))
+    actor = load_actor(cached(stage_path(work, cfg, "sft", ".pt", [demo]), sft, log))
     pol = ActorPolicy(actor, enc)
-    roll = cached(stage_path(work, cfg, "rollout"), lambda p: rollout.write_dataset(p, _collect(task, cfg, "rollout", cfg.n_rollout, pol)), log)
-    take = cached(stage_path(work, cfg, "takeover"), lambda p: rollout.write_dataset(p, _collect(task, cfg, "takeover", cfg.n_takeover, pol)), log)
+    roll, take = (cached(stage_path(work, cfg, k, "", [demo]), lambda p, k=k: rollout.write_dataset(p, _collect(task, cfg, k, n, pol)), log)
+                  for k, n in (("rollout", cfg.n_rollout), ("takeover", cfg.n_takeover)))
     return [demo, roll, take], actor
 
 # %% ../nbs/13_study.ipynb #efd2f15c
@@ -150,7 +153,7 @@ def stage_critics(task: str, cfg: StudyConfig, work: Path, roots: list, sft: Act
         def make(p, m=m):
             critic, _ = train_critic(table, feats, critic_config(cfg, m), sampler=sft if m == "aloe" else None, device="cpu", progress=False)
             critic_outputs(critic).to_parquet(p)
-        outs[name] = pd.read_parquet(cached(stage_path(work, cfg, "critics") / f"{m}.parquet", make, log))
+        outs[name] = pd.read_parquet(cached(stage_path(work, cfg, "critics", "", roots) / f"{m}.parquet", make, log))
     return table, feats, outs, construct(outs, table, n=cfg.n, gamma=cfg.gamma)
 
 # %% ../nbs/13_study.ipynb #2e4343be
@@ -164,9 +167,8 @@ def condition_z(condition: str, adv: pd.DataFrame, table: pd.DataFrame, outs: di
 
 def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, adv, outs, sft: Actor, log=print) -> dict:
     "Paths of the trained actors of every condition (cached)."
-    from functools import cache
-    samples = cache(lambda: frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride))  # only if one is made
-    paths = {"SFT Init": stage_path(work, cfg, "sft", ".pt")}
+    samples = functools.cache(lambda: frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride))  # only if one is made
+    paths = {"SFT Init": stage_path(work, cfg, "sft", ".pt", roots)}
     for cond in STUDY_CONDITIONS[1:]:
         def make(p, cond=cond):
             (data, rows), z = samples(), condition_z(cond, adv, table, outs)
@@ -174,7 +176,7 @@ def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, ad
                           z=None if z is None else z[rows], source=np.asarray(data.sources)[data.source.numpy()])
             c = "dagger" if cond == "DAgger" else cond.split(" ")[0].lower()
             save_actor(train_actor(d, _actor_cfg(cfg, c, cfg.post_updates), init=sft, progress=False)[0], p)
-        paths[cond] = cached(stage_path(work, cfg, "actors") / f"{_slug(cond)}.pt", make, log)
+        paths[cond] = cached(stage_path(work, cfg, "actors", "", roots) / f"{_slug(cond)}.pt", make, log)
     return paths
 
 # %% ../nbs/13_study.ipynb #06485174
@@ -185,19 +187,17 @@ def _trial_block(args) -> pd.DataFrame:
     records = rollout.run_trials(pol, task, block, condition=cond, image_every=cfg["image_every"], execute=cfg["execute"])
     return load_trials(records, conditions=STUDY_CONDITIONS)
 
-def stage_trials(task: str, cfg: StudyConfig, work: Path, actors: dict, log=print) -> pd.DataFrame:
+def stage_trials(task: str, cfg: StudyConfig, work: Path, roots: list, actors: dict, log=print) -> pd.DataFrame:
     "Paired trials of every condition on `task` (cached per condition)."
     sched = seeds(cfg, "trial", cfg.n_trials)
     blocks = [b for b in np.array_split(sched, max(1, cfg.workers)) if len(b)]
-    folder, out, pool = stage_path(work, cfg, "trials"), [], None
+    folder, out, pool = stage_path(work, cfg, "trials", "", roots), [], None
     try:
         for cond, path in actors.items():
             def make(p, cond=cond, path=path):
                 nonlocal pool
                 jobs = [(task, cond, str(path), pd.DataFrame({"init_id": b}), asdict(cfg)) for b in blocks]
-                if len(jobs) > 1 and pool is None:
-                    import multiprocessing as mp
-                    pool = mp.get_context("spawn").Pool(len(jobs))                  # started once, for every condition left to run
+                if len(jobs) > 1 and pool is None: pool = mp.get_context("spawn").Pool(len(jobs))  # started once, for every condition left
                 parts = pool.map(_trial_block, jobs) if len(jobs) > 1 else [_trial_block(jobs[0])]
                 df = pd.concat(parts, ignore_index=True)
                 df["trial"] = np.arange(1, len(df) + 1)
@@ -223,17 +223,18 @@ def run_task(task: str, cfg: StudyConfig, work_dir, log=print) -> dict:
     "Every stage of one task (cached under `work_dir/task`); returns its output frames."
     w, times = Path(work_dir) / task, []
     timer = lambda stage, made=None: stage_timer(times, task, stage, made, log)
-    with timer("data", [stage_path(w, cfg, s) for s in ("demo", "rollout", "takeover")] + [stage_path(w, cfg, "sft", ".pt")]):
+    with timer("data"):
         roots, sft = stage_data(task, cfg, w, log)
-    with timer("critics", stage_path(w, cfg, "critics")):
+    times[-1]["made_s"] = made_seconds(roots + [stage_path(w, cfg, "sft", ".pt", roots)])       # as made, not as cached
+    with timer("critics", stage_path(w, cfg, "critics", "", roots)):
         table, feats, outs, adv = stage_critics(task, cfg, w, roots, sft, log)
     with timer("diagnostics"):
         vlm = vlm_segments(roots, table, sim.TASK_TEXT[task], sim.SUBTASKS[task], cfg.vlm, cfg.vlm_frames, w / "vlm", log)
         rq1, eta = diagnose(task, table, feats, adv, outs, cfg, vlm[0] if vlm else None)
-    with timer("actors", stage_path(w, cfg, "actors")):
+    with timer("actors", stage_path(w, cfg, "actors", "", roots)):
         actors = stage_actors(task, cfg, w, roots, table, adv, outs, sft, log)
-    with timer("trials", stage_path(w, cfg, "trials")):
-        trials = stage_trials(task, cfg, w, actors, log)
+    with timer("trials", stage_path(w, cfg, "trials", "", roots)):
+        trials = stage_trials(task, cfg, w, roots, actors, log)
     keep = table[["episode", "t", "source", "human", "subtask", "completed", "success"]].assign(task=task, gt_label=gt_labels(table))
     return {"rq1": rq1, "eta2": eta, "trials": trials, "ablation": ablation_rows(task, rq1, eta),
             "advantages": pd.concat([keep.reset_index(drop=True), adv], axis=1), "timings": pd.DataFrame(times),
@@ -263,7 +264,6 @@ def run_study(cfg: StudyConfig | None = None,  # settings
     res = {k: pd.concat([p[k] for p in parts], ignore_index=True) for k in parts[0]}
     wall = pd.DataFrame([dict(task="all", stage="wall", made_s=np.nan, run_s=time.time() - t0)])
     res["timings"] = pd.concat([res["timings"], wall], ignore_index=True)
-    out.mkdir(parents=True, exist_ok=True)
     for k, df in res.items():
         with atomic_path(out / (f"{k}.parquet" if k == "advantages" else f"{k}.csv")) as tmp:
             df.to_parquet(tmp) if k == "advantages" else df.to_csv(tmp, index=False)

@@ -1,8 +1,9 @@
 """The simulated study end to end at CI size: every output well-formed, stages resumable, findings computed from the numbers."""
-import json
+import json, os, shutil, signal, subprocess, sys, time
 import numpy as np
 import pandas as pd
 import pytest
+from pathlib import Path
 pytest.importorskip("gym_aloha")
 from advguide.study import run_study, tiny_study, stage_path, findings, STUDY_CONDITIONS, ABLATIONS
 from advguide.advantage import CONFIGS
@@ -17,6 +18,11 @@ def study(tmp_path_factory):
     logs = []
     res = run_study(tiny_study(), d / "out", d / "work", log=logs.append)
     return d, res, logs
+
+def roots_of(w, cfg) -> list:
+    "The cached demo, rollout and takeover datasets of a task's work folder."
+    demo = stage_path(w, cfg, "demo")
+    return [demo] + [stage_path(w, cfg, k, "", [demo]) for k in ("rollout", "takeover")]
 
 def test_outputs_are_well_formed(study):
     d, res, _ = study
@@ -60,7 +66,8 @@ def test_a_rerun_caches_every_stage_and_reports_the_made_times(study):
 
 def test_resume_after_a_crash_in_stage_three(study):
     d, res, _ = study
-    (stage_path(d / "work" / "transfer", tiny_study(), "trials") / "filter.csv").unlink()   # as if Stage III had crashed
+    w = d / "work" / "transfer"
+    (stage_path(w, tiny_study(), "trials", "", roots_of(w, tiny_study())) / "filter.csv").unlink()   # as if Stage III had crashed
     logs = []
     again = run_study(tiny_study(), d / "out", d / "work", log=logs.append)
     made = [m for m in logs if m.strip().startswith("made")]
@@ -134,3 +141,42 @@ def test_vlm_segments_give_a_second_r_prog_where_an_endpoint_is_configured(study
         with pytest.raises(ValueError, match="ADVGUIDE_VLM_MODEL"): run_study(tiny_study(vlm="on"), d / "outx", d / "work", log=lambda m: None)
         with pytest.raises(ValueError, match="vlm: expected"): run_study(tiny_study(vlm="yes"), d / "outx", d / "work", log=lambda m: None)
     finally: vlm.close()
+
+def test_an_edited_dataset_gets_new_critic_actor_and_trial_entries(study, tmp_path):
+    d, _, _ = study
+    cfg, w = tiny_study(), d / "work" / "transfer"
+    roots = roots_of(w, cfg)
+    keys = lambda rs: {s: stage_path(w, cfg, s, "", rs).name for s in ("critics", "actors", "trials")}
+    old = keys(roots)
+    assert all((w / n).is_dir() for n in old.values())                              # the entries the study made
+    copies = [shutil.copytree(r, tmp_path / r.name) for r in roots]
+    assert keys(copies) == old                                                        # a copy is the same data
+    f = next((copies[2] / "data").rglob("*.parquet"))
+    df = pd.read_parquet(f)
+    pd.DataFrame(df.assign(success=~df.success)).to_parquet(f)                       # takeover success labels flipped
+    new = keys(copies)
+    assert all(new[s] != old[s] and not (w / new[s]).exists() for s in new)         # new entries: nothing reused
+    assert stage_path(w, cfg, "sft", ".pt", copies) == stage_path(w, cfg, "sft", ".pt", roots)   # the SFT actor reads demos only
+
+def test_study_killed_during_a_stage_resumes_with_the_same_outputs(study):
+    d, res, _ = study
+    cfg, w = tiny_study(), d / "work" / "transfer"
+    crit = stage_path(w, cfg, "critics", "", roots_of(w, cfg))
+    for m in ("aloe", "mc"):
+        for f in crit.glob(f"{m}.parquet*"): f.unlink()                              # these two critics are to be made again
+    code = (f"from advguide.study import run_study, tiny_study; run_study(tiny_study(), {str(d / 'outk')!r}, {str(d / 'work')!r}, "
+            "log=lambda m: print(m, flush=True))")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parents[1]), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    t0 = time.time()
+    while not list(crit.glob(".aloe.parquet.*")) + list(crit.glob(".mc.parquet.*")) and proc.poll() is None and time.time() - t0 < 120:
+        time.sleep(0.005)
+    proc.send_signal(signal.SIGKILL)                                                  # mid-stage: a critic half made
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL and not (crit / "mc.parquet").exists()
+    logs = []
+    again = run_study(cfg, d / "outk", d / "work", log=logs.append)
+    made = [m for m in logs if m.strip().startswith("made")]
+    assert made and all(str(crit) in m for m in made), made                          # only the killed stage's missing parts
+    for k in ("rq1", "eta2", "trials", "ablation"): pd.testing.assert_frame_equal(again[k], res[k])
+    pd.testing.assert_frame_equal(again["advantages"], res["advantages"])
