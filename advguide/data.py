@@ -5,17 +5,20 @@
 # %% ../nbs/00_data.ipynb #008b1a54
 from __future__ import annotations
 import json
+import math
 from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
+from .core import data_fingerprint
 
 # %% auto #0
-__all__ = ['SOURCES', 'TABLE_COLUMNS', 'HUMAN_RULES', 'AGGS', 'DatasetError', 'read_info', 'vector_keys', 'read_episodes',
-           'read_frames', 'frame_layout', 'chunk_starts', 'chunk_human', 'aggregate', 'next_rows', 'load_chunks',
-           'chunk_summary', 'example_root', 'tour', 'frame_vectors', 'camera_features', 'check_roots']
+__all__ = ['SOURCES', 'TABLE_COLUMNS', 'V21_CONVERTER', 'HUMAN_RULES', 'HUMAN_COLS', 'SUCCESS_RULES', 'AGGS', 'DatasetError',
+           'read_info', 'vector_keys', 'read_episodes', 'read_frames', 'index_rows', 'frame_layout', 'chunk_starts',
+           'resolve_chunk_len', 'chunk_human', 'find_human_col', 'find_success_col', 'aggregate', 'next_rows',
+           'load_chunks', 'chunk_summary', 'example_root', 'tour', 'frame_vectors', 'camera_features', 'check_roots']
 
 # %% ../nbs/00_data.ipynb #90e05926
 class DatasetError(ValueError):
@@ -25,14 +28,37 @@ SOURCES = ("demo", "rollout", "takeover")  # data sources, in the order of their
 TABLE_COLUMNS = ("episode", "t", "frame", "index", "n_frames", "partial", "source", "human", "human_frac", "reward", "done",
                  "success", "rel_time", "n_chunks", "subtask", "task_index", "next_row", "dataset", "src_episode")
 
+def _is_int(x) -> bool:
+    return isinstance(x, (int, np.integer)) and not isinstance(x, (bool, np.bool_))
+
+def _is_number(x) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
 # %% ../nbs/00_data.ipynb #cbce2720
+V21_CONVERTER = "python -m lerobot.scripts.convert_dataset_v21_to_v30 --repo-id local/{name} --root {root} --push-to-hub false"
+
+def _too_old(root: Path, version) -> str:
+    "The refusal of a pre-v3 dataset, with lerobot's offline converter."
+    cmd = V21_CONVERTER.format(name=root.name, root=root)
+    older = "" if str(version).startswith("v2.1") else " (from v2.1: convert older versions to v2.1 with an older lerobot first)"
+    return (f"{root}: codebase_version {version!r}; advguide reads LeRobot v3.x datasets. Convert it offline with lerobot "
+            f"0.6.1's converter{older}: `{cmd}`. It needs every video file of the dataset present, and it works in place: "
+            f"the converted dataset replaces {root}, the original is moved to {root.name}_old beside it")
+
 def read_info(root: str | Path) -> dict:
     "The `meta/info.json` of the LeRobot v3.0 dataset at `root`."
-    path = Path(root) / "meta" / "info.json"
+    root = Path(root)
+    path = root / "meta" / "info.json"
     if not path.is_file(): raise DatasetError(f"{root}: not a LeRobot dataset (no meta/info.json)")
-    info = json.loads(path.read_text())
-    if not str(info.get("codebase_version", "")).startswith("v3"):
-        raise DatasetError(f"{root}: codebase_version {info.get('codebase_version')!r}; advguide reads LeRobot v3.x datasets")
+    try: info = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DatasetError(f"{path}: not valid JSON ({e}); the file is truncated or corrupt: "
+                           "copy it again from the dataset's source (or re-download the dataset)") from None
+    if not isinstance(info, dict): raise DatasetError(f"{path}: expected a JSON object, got {type(info).__name__}")
+    if not str(info.get("codebase_version", "")).startswith("v3"): raise DatasetError(_too_old(root, info.get("codebase_version")))
+    for key, kind in (("fps", (int, float)), ("features", dict)):
+        if not isinstance(info.get(key), kind) or isinstance(info.get(key), bool):
+            raise DatasetError(f"{path}: no valid {key!r} entry ({info.get(key)!r}); the file is incomplete: copy it again")
     return info
 
 # %% ../nbs/00_data.ipynb #d7a0e002
@@ -77,13 +103,30 @@ def _parquet_files(root: Path, sub: str) -> list[Path]:
     if not files: raise DatasetError(f"{root}: no parquet files under {sub}/")
     return files
 
+_CORRUPT = "the file is truncated or corrupt: copy it again from the dataset's source (or re-download the dataset)"
+
+def _read_parquet(path: Path, columns=None) -> pa.Table:
+    "`pq.read_table`, with a DatasetError naming the file when it cannot be read."
+    try: return pq.read_table(path, columns=columns)
+    except (pa.ArrowException, OSError) as e:
+        raise DatasetError(f"{path}: cannot be read as parquet ({type(e).__name__}: {str(e)[:160]}); {_CORRUPT}") from None
+
+def _schema_names(path: Path) -> list[str]:
+    "The column names of a parquet file, with a DatasetError naming the file when it cannot be read."
+    try: return pq.read_schema(path).names
+    except (pa.ArrowException, OSError) as e:
+        raise DatasetError(f"{path}: cannot be read as parquet ({type(e).__name__}: {str(e)[:160]}); {_CORRUPT}") from None
+
 def read_episodes(root: str | Path) -> pd.DataFrame:
     "Per-episode metadata (`episode_index`, `length`, `tasks`, ...) from `meta/episodes/`, sorted by episode."
     root = Path(root)
-    tables = [pq.read_table(f) for f in _parquet_files(root, "meta/episodes")]
-    eps = pa.concat_tables(tables).to_pandas()
-    keep = [c for c in eps.columns if not c.startswith("stats/")]
-    return eps[keep].sort_values("episode_index", ignore_index=True)
+    files = _parquet_files(root, "meta/episodes")
+    tables = [_read_parquet(f, [c for c in _schema_names(f) if not c.startswith("stats/")]) for f in files]
+    try: eps = pa.concat_tables(tables, promote_options="default").to_pandas()
+    except pa.ArrowException as e: raise DatasetError(f"{root}: the meta/episodes files do not agree ({e})") from None
+    missing = [c for c in ("episode_index", "length") if c not in eps.columns]
+    if missing: raise DatasetError(f"{root}: meta/episodes lacks column(s) {missing}; the dataset was not written by lerobot v3")
+    return eps.sort_values("episode_index", ignore_index=True)
 
 # %% ../nbs/00_data.ipynb #8dc04740
 def _flat(col: pa.ChunkedArray, name: str, root) -> np.ndarray:
@@ -99,15 +142,47 @@ def _list_lengths(col) -> np.ndarray:
     return pc.list_value_length(col).to_numpy(zero_copy_only=False)
 
 # %% ../nbs/00_data.ipynb #f7a974e2
+def _missing(root, names, have, what="") -> str:
+    "The message for columns `names` that are not among `have`, with the names that look close."
+    miss = [c for c in names if c not in have]
+    if len(miss) == 1: return f"{root}: missing column {miss[0]!r}{what}{_close(miss[0], have)}; the frames have {sorted(have)}"
+    close = "".join(f"; {c!r}{_close(c, have)}" for c in miss if _close(c, have))
+    return f"{root}: missing columns {miss}{what}{close}; the frames have {sorted(have)}"
+
 def read_frames(root: str | Path, columns: list[str]) -> dict[str, np.ndarray]:
     "The named non-image `columns` of every frame of the dataset at `root`, as flat numpy arrays in file order."
     root = Path(root)
     files = _parquet_files(root, "data")
-    have = set(pq.read_schema(files[0]).names)
-    missing = [c for c in columns if c not in have]
-    if missing: raise DatasetError(f"{root}: missing column(s) {missing}; the frames have {sorted(have)}")
-    table = pa.concat_tables([pq.read_table(f, columns=columns) for f in files])
+    have = set(_schema_names(files[0]))
+    if any(c not in have for c in columns): raise DatasetError(_missing(root, columns, have))
+    table = _concat([_read_parquet(f, columns=columns) for f in files], root)
     return {c: _flat(table.column(c), c, root) for c in columns}
+
+def _concat(tables, root) -> pa.Table:
+    try: return pa.concat_tables(tables)
+    except pa.ArrowException as e: raise DatasetError(f"{root}: the data files do not share one schema ({str(e)[:200]})") from None
+
+# %% ../nbs/00_data.ipynb #6d8aa44d
+def index_rows(index: np.ndarray,  # the dataset's `index` column, in file order (`read_frames(root, ["index"])`)
+               wanted,  # global `index` values (e.g. a chunk table's `index` column)
+               root="dataset",  # for messages
+               ) -> np.ndarray:
+    "Positions (file-order rows) of the frames whose global `index` is `wanted`; a DatasetError for values not there."
+    index, wanted = np.asarray(index, np.int64), np.asarray(wanted, np.int64)
+    order = None
+    if len(index) > 1 and not np.all(np.diff(index) > 0):
+        order = np.argsort(index, kind="stable")
+        srt = index[order]
+        if np.any(srt[1:] == srt[:-1]):
+            raise DatasetError(f"{root}: the 'index' column repeats value {int(srt[1:][srt[1:] == srt[:-1]][0])}; rebuild the dataset")
+    else: srt = index
+    pos = np.minimum(np.searchsorted(srt, wanted), max(len(srt) - 1, 0))
+    ok = srt[pos] == wanted if len(srt) else np.zeros(len(wanted), bool)
+    if not ok.all():
+        span = f"{int(srt[0])}..{int(srt[-1])}" if len(srt) else "nothing"
+        raise DatasetError(f"{root}: no frame with index {int(wanted[~ok][0])} (its index runs {span}); "
+                           "was the chunk table built from another dataset?")
+    return pos if order is None else order[pos]
 
 # %% ../nbs/00_data.ipynb #19fc7ef2
 def frame_layout(episode: np.ndarray, frame: np.ndarray, root="dataset") -> tuple[np.ndarray, np.ndarray]:
@@ -129,20 +204,41 @@ def frame_layout(episode: np.ndarray, frame: np.ndarray, root="dataset") -> tupl
 # %% ../nbs/00_data.ipynb #452fc60a
 def chunk_starts(frame: np.ndarray, starts: np.ndarray, lengths: np.ndarray, chunk_len: int, partial: str = "keep") -> np.ndarray:
     "Rows that start a chunk of `chunk_len` frames; `partial='drop'` leaves out each episode's trailing partial chunk."
-    if not isinstance(chunk_len, (int, np.integer)) or chunk_len < 1: raise DatasetError(f"chunk_len must be an integer >= 1, got {chunk_len!r}")
-    if partial not in ("keep", "drop"): raise DatasetError(f"partial must be 'keep' or 'drop', got {partial!r}")
+    if not _is_int(chunk_len) or chunk_len < 1: raise ValueError(f"chunk_len must be an integer >= 1 (frames), got {chunk_len!r}")
+    if partial not in ("keep", "drop"): raise ValueError(f"partial must be 'keep' or 'drop', got {partial!r}")
     rows = np.flatnonzero(frame % chunk_len == 0)
     if partial == "drop":
         ep_len = np.repeat(lengths, lengths)[rows]
         rows = rows[frame[rows] + chunk_len <= ep_len]
     return rows
 
+# %% ../nbs/00_data.ipynb #188ac69c
+def resolve_chunk_len(fps,  # the dataset's frame rate (info.json's `fps`)
+                      chunk_len: int | None = None,  # frames per chunk, C
+                      chunk_s: float | None = None,  # seconds per chunk (C = fps * chunk_s); default 1.0 when neither is given
+                      root="dataset",  # for messages
+                      ) -> int:
+    "Frames per chunk from `chunk_len` (frames) or `chunk_s` (seconds), never both."
+    if chunk_len is not None and chunk_s is not None:
+        raise ValueError(f"give chunk_len (frames, {chunk_len!r}) or chunk_s (seconds, {chunk_s!r}), not both")
+    if chunk_len is not None:
+        if not _is_int(chunk_len) or chunk_len < 1: raise ValueError(f"chunk_len must be an integer >= 1 (frames), got {chunk_len!r}")
+        return int(chunk_len)
+    chunk_s = 1.0 if chunk_s is None else chunk_s
+    if not _is_number(chunk_s) or not math.isfinite(chunk_s) or chunk_s <= 0:
+        raise ValueError(f"chunk_s must be a number of seconds > 0, got {chunk_s!r}")
+    c = fps * chunk_s
+    if abs(c - round(c)) > 1e-6 or round(c) < 1:
+        raise DatasetError(f"{root}: chunk_s={chunk_s} at {fps} fps is {c:g} frames, not a whole number >= 1; "
+                           f"pick chunk_s as a multiple of 1/{fps} s, or give chunk_len in frames")
+    return int(round(c))
+
 # %% ../nbs/00_data.ipynb #8a4cfd65
 HUMAN_RULES = ("majority", "any", "all", "first")
 
 def chunk_human(flags: np.ndarray, rows: np.ndarray, ends: np.ndarray, rule: str = "majority") -> tuple[np.ndarray, np.ndarray]:
     "Per chunk of frames [rows, ends): (human bool under `rule`, fraction of human-executed frames)."
-    if rule not in HUMAN_RULES: raise DatasetError(f"human_rule must be one of {HUMAN_RULES}, got {rule!r}")
+    if not isinstance(rule, str) or rule not in HUMAN_RULES: raise ValueError(f"human_rule must be one of {HUMAN_RULES}, got {rule!r}")
     n, csum = ends - rows, np.r_[0, np.cumsum(flags, dtype=np.int64)]
     count = csum[ends] - csum[rows]
     frac = count / np.maximum(n, 1)
@@ -168,7 +264,10 @@ def _episode_table(episodes, root) -> pd.DataFrame | None:
     if isinstance(episodes, (str, Path)):
         p = Path(episodes)
         if not p.is_file(): raise DatasetError(f"episode label table {p} does not exist")
-        episodes = pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
+        try: episodes = _read_parquet(p).to_pandas() if p.suffix == ".parquet" else pd.read_csv(p)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as e:
+            raise DatasetError(f"{p}: the episode label table cannot be read as CSV ({str(e)[:160]}); "
+                               "write it again with a header row (episode_index, source and/or success)") from None
     if "episode_index" not in episodes.columns: raise DatasetError(f"{root}: episode label table has no 'episode_index' column")
     if episodes["episode_index"].duplicated().any(): raise DatasetError(f"{root}: episode label table repeats an episode_index")
     return episodes.set_index("episode_index")
@@ -181,6 +280,47 @@ def _per_episode(table, col, ep_ids, root):
     vals = table[col].reindex(ep_ids)
     if vals.isna().any(): raise DatasetError(f"{root}: {col!r} label missing for episode {int(ep_ids[vals.isna().to_numpy()][0])}")
     return vals.to_numpy()
+
+# %% ../nbs/00_data.ipynb #e34d7e0d
+HUMAN_COLS = ("intervention", "complementary_info.is_intervention")  # human-flag columns looked for, in this order
+SUCCESS_RULES = ("success= argument", "episodes table", "'{col}' column (last frame)", "'next.reward' > 0 (last frame)")
+
+def _name_arg(value, arg: str):
+    if value is not None and not isinstance(value, str): raise ValueError(f"{arg} must be a column name (str) or None, got {value!r}")
+
+def find_human_col(names,  # the dataset's frame columns
+                   human_col: str | None = None,  # a column named by the user; None: whichever of `HUMAN_COLS` exists
+                   root="dataset",  # for messages
+                   ) -> str | None:
+    "The per-frame human-executed flag column, None when the dataset has none."
+    _name_arg(human_col, "human_col")
+    names = set(names)
+    if human_col is not None:
+        if human_col not in names: raise DatasetError(_missing(root, [human_col], names, " (human_col)"))
+        return human_col
+    found = [c for c in HUMAN_COLS if c in names]
+    if len(found) > 1:
+        raise DatasetError(f"{root}: both {found[0]!r} and {found[1]!r} are present; name the one that marks "
+                           "human-executed frames with human_col=...")
+    return found[0] if found else None
+
+def find_success_col(names,  # the dataset's frame columns
+                     success_col: str | None = None,  # a column named by the user; None: success, next.success, next.reward
+                     root="dataset",  # for messages
+                     ) -> tuple[str | None, str | None]:
+    "(column, rule) of the per-frame outcome, (None, None) when the dataset has none."
+    _name_arg(success_col, "success_col")
+    names = set(names)
+    if success_col == "next.done":
+        raise DatasetError(f"{root}: success_col='next.done' refused: next.done marks where an episode ends (a success, a "
+                           "failure, a time limit or a reset alike), not whether it succeeded; use 'next.success', "
+                           "'next.reward', a success column, success=... or an episodes table")
+    if success_col is not None:
+        if success_col not in names: raise DatasetError(_missing(root, [success_col], names, " (success_col)"))
+        found = success_col
+    else: found = next((c for c in ("success", "next.success", "next.reward") if c in names), None)
+    if found is None: return None, None
+    return found, SUCCESS_RULES[3] if found == "next.reward" else SUCCESS_RULES[2].format(col=found)
 
 # %% ../nbs/00_data.ipynb #f8716b0b
 def _episode_value(values: np.ndarray, starts: np.ndarray, lengths: np.ndarray, ep_ids, name: str, root, last: bool = False):
@@ -199,47 +339,63 @@ def _as_bool(values, name: str, root) -> np.ndarray:
     raise DatasetError(f"{root}: {name!r} must be boolean (0/1), got values like {v[~np.isin(v, [0, 1])][:3] if v.dtype.kind in 'iuf' else v[:3]}")
 
 # %% ../nbs/00_data.ipynb #cfda0ca7
-def _labels(root, cols, starts, lengths, ep_ids, source, success, table):
-    "Per-episode source codes and success flags, from a constant, the episode table (`_episode_table`) or a frame column."
+def _labels(root, cols, starts, lengths, ep_ids, source, success, table, names):
+    "Per-episode source codes, success flags and the success rule used (`SUCCESS_RULES`)."
     n = len(ep_ids)
     if source is not None: src = _source_codes(np.array([source] * n), f"{root}: source")
     elif (v := _per_episode(table, "source", ep_ids, root)) is not None: src = _source_codes(v, f"{root}: episode table")
     elif "source" in cols: src = _source_codes(_episode_value(cols["source"], starts, lengths, ep_ids, "source", root), f"{root}: column 'source'")
     else: raise DatasetError(f"{root}: no source label; pass source='demo'|'rollout'|'takeover', an episodes table with 'source', or a source column")
-    if success is not None: ok = np.full(n, bool(success))
-    elif (v := _per_episode(table, "success", ep_ids, root)) is not None: ok = _as_bool(v, "success", root)
-    elif "success" in cols: ok = _as_bool(_episode_value(cols["success"], starts, lengths, ep_ids, "success", root, last=True), "success", root)
-    else: raise DatasetError(f"{root}: success label missing; pass success=True|False, an episodes table with 'success', or a success column")
-    return src, ok
+    if success is not None: return src, np.full(n, bool(success)), SUCCESS_RULES[0]
+    if (v := _per_episode(table, "success", ep_ids, root)) is not None: return src, _as_bool(v, "success", root), SUCCESS_RULES[1]
+    if "success" in cols:
+        col, rule = cols["success:rule"]
+        last = _episode_value(cols["success"], starts, lengths, ep_ids, col, root, last=True)
+        if col != "next.reward": return src, _as_bool(last, "success", root), rule
+        if not np.all(np.isfinite(last.astype(np.float64))): raise DatasetError(f"{root}: 'next.reward' is not finite on an episode's last frame")
+        return src, last.astype(np.float64) > 0, rule
+    done = " ('next.done' is not an outcome: it ends failed episodes too)" if "next.done" in names else ""
+    raise DatasetError(f"{root}: success label missing; pass success=True|False, an episodes table with 'success', "
+                       f"or a success column (success_col=...; looked for 'success', 'next.success', 'next.reward'){done}")
 
 # %% ../nbs/00_data.ipynb #f3877554
-def _read_for_chunks(root, source_col, success_col, human_col, subtask_col, extra, source, success, table):
+def _read_for_chunks(root, o, table):
     "Read just the frame columns the chunk table needs; optional label columns are read only when present."
-    info, root = read_info(root), Path(root)
-    have = set(pq.read_schema(_parquet_files(root, "data")[0]).names)
+    files = _parquet_files(root, "data")
+    names = _schema_names(files[0])
+    have = set(names)
     want = {"episode_index": "episode_index", "frame_index": "frame_index", "index": "index"}
+    if any(c not in have for c in want): raise DatasetError(_missing(root, list(want), have, " (lerobot's own frame columns)"))
     if "task_index" in have: want["task_index"] = "task_index"
-    need_src = source is None and (table is None or "source" not in table.columns)
-    if need_src and source_col not in have:
-        raise DatasetError(f"{root}: missing column {source_col!r} and no source label given; "
+    need_src = o["source"] is None and (table is None or "source" not in table.columns)
+    if need_src and o["source_col"] not in have:
+        if o["source_col"] != "source": raise DatasetError(_missing(root, [o["source_col"]], have, " (source_col)"))
+        raise DatasetError(f"{root}: missing column 'source' and no source label given; "
                            "pass source='demo'|'rollout'|'takeover' or an episodes table")
-    for key, col in (("source", source_col if need_src else None), ("success", success_col if success is None else None),
-                     ("human", human_col), ("subtask", subtask_col)):
-        if col is not None and col in have: want[key] = col
-    for col, how in extra.items():
-        if how not in AGGS: raise DatasetError(f"extra[{col!r}]: unknown aggregation {how!r}; use one of {AGGS}")
-        if col in TABLE_COLUMNS: raise DatasetError(f"extra[{col!r}]: name clashes with a chunk-table column")
-        if col not in have: raise DatasetError(f"{root}: missing column {col!r} (asked for in extra=)")
+    if need_src: want["source"] = o["source_col"]
+    need_ok = o["success"] is None and (table is None or "success" not in table.columns)
+    ok_col, rule = find_success_col(have, o["success_col"], root) if need_ok or o["success_col"] is not None else (None, None)
+    if need_ok and ok_col is not None: want["success"] = ok_col
+    human = find_human_col(have, o["human_col"], root)
+    if human is not None: want["human"] = human
+    sub = o["subtask_col"]
+    if sub is not None and sub not in have: raise DatasetError(_missing(root, [sub], have, " (subtask_col)"))
+    if sub is None and "subtask" in have: sub = "subtask"
+    if sub is not None: want["subtask"] = sub
+    for col in o["extra"]:
+        if col not in have: raise DatasetError(_missing(root, [col], have, " (asked for in extra=)"))
         want[f"extra:{col}"] = col
     raw = read_frames(root, list(dict.fromkeys(want.values())))
-    return info, {k: raw[c] for k, c in want.items()}
+    cols = {k: raw[c] for k, c in want.items()}
+    if "success" in cols: cols["success:rule"] = (ok_col, rule)
+    return cols, names, human
 
 # %% ../nbs/00_data.ipynb #f9a203f3
 AGGS = ("first", "last", "mean", "sum", "max", "min")
 
 def aggregate(values: np.ndarray, rows: np.ndarray, ends: np.ndarray, how: str) -> np.ndarray:
     "Aggregate per-frame `values` over each chunk of frames [rows, ends) with `how` in `AGGS`."
-    if how not in AGGS: raise DatasetError(f"unknown aggregation {how!r}; use one of {AGGS}")
+    if not isinstance(how, str) or how not in AGGS: raise ValueError(f"unknown aggregation {how!r}; use one of {AGGS}")
     if how == "first": return values[rows]
     if how == "last": return values[ends - 1]
     if how in ("mean", "sum"):
@@ -257,14 +413,13 @@ def _chunk_ends(rows, starts, lengths, chunk_len):
     return np.minimum(rows + chunk_len, ep_end)
 
 # %% ../nbs/00_data.ipynb #4bc9de62
-def _chunks_of(root, chunk_len=30, partial="keep", human_rule="majority", source=None, success=None, episodes=None,
-               source_col="source", success_col="success", human_col="intervention", subtask_col="subtask", extra=None):
-    "The chunk table of the one dataset at `root` (see `load_chunks`)."
-    extra = dict(extra or {})
-    table = _episode_table(episodes, root)                       # read the label table once
-    info, cols = _read_for_chunks(root, source_col, success_col, human_col, subtask_col, extra, source, success, table)
+def _chunks_of(root, C, o) -> tuple[pd.DataFrame, dict]:
+    "The chunk table of the one dataset at `root` with `C` frames a chunk (options `o`: see `load_chunks`), and its labels' origin."
+    table = _episode_table(o["episodes"], root)                       # read the label table once
+    cols, names, human_col = _read_for_chunks(root, o, table)
     ep, fr = cols["episode_index"].astype(np.int64), cols["frame_index"].astype(np.int64)
     starts, lengths = frame_layout(ep, fr, root)
+    index_rows(cols["index"], cols["index"][:1], root)                 # the index must be unique (rows are found by value)
     ep_ids = ep[starts]
     meta = read_episodes(root)
     lost = np.setdiff1d(meta["episode_index"].to_numpy(), ep_ids)
@@ -273,24 +428,36 @@ def _chunks_of(root, chunk_len=30, partial="keep", human_rule="majority", source
     if np.any(mlen != lengths):
         i = int(np.flatnonzero(mlen != lengths)[0])
         raise DatasetError(f"{root}: episode {int(ep_ids[i])} has {lengths[i]} frames but meta/episodes says {mlen[i]}")
-    src, ok = _labels(root, cols, starts, lengths, ep_ids, source, success, table)
-    rows = chunk_starts(fr, starts, lengths, chunk_len, partial)
+    src, ok, rule = _labels(root, cols, starts, lengths, ep_ids, o["source"], o["success"], table, names)
+    flags = _as_bool(cols["human"], "human flag", root) if "human" in cols else np.zeros(len(ep), bool)
+    _check_takeovers(root, flags, starts, ep_ids, src, human_col, o["allow_empty_takeover"])
+    rows = chunk_starts(fr, starts, lengths, C, o["partial"])
     ep_of_row = np.repeat(np.arange(len(starts)), lengths)
     kept = np.unique(ep_of_row[rows])
     if len(kept) < len(starts):
         short = ep_ids[np.setdiff1d(np.arange(len(starts)), kept)[0]]
-        raise DatasetError(f"{root}: episode {int(short)} is shorter than chunk_len={chunk_len} and partial='drop' leaves it no chunk")
-    return _assemble(info, cols, rows, ep_of_row[rows], starts, lengths, ep_ids, src, ok, chunk_len, human_rule, extra, root)
+        raise DatasetError(f"{root}: episode {int(short)} is shorter than chunk_len={C} and partial='drop' leaves it no chunk")
+    out = _assemble(cols, flags, rows, ep_of_row[rows], starts, lengths, ep_ids, src, ok, C, o["human_rule"], o["extra"])
+    return out, {"human_col": human_col, "success_rule": rule}
+
+def _check_takeovers(root, flags, starts, ep_ids, src, human_col, allow):
+    "A takeover episode without a single human-executed frame is a labelling error unless `allow`."
+    empty = (src == 2) & (np.add.reduceat(flags.astype(np.int64), starts) == 0)
+    if allow or not empty.any(): return
+    ids = ep_ids[empty].tolist()
+    where = (f"in {human_col!r}" if human_col else f"(the dataset has no human-flag column: looked for {list(HUMAN_COLS)})")
+    raise DatasetError(f"{root}: {len(ids)} takeover episode(s) ({ids[:5]}{'...' if len(ids) > 5 else ''}) have no "
+                       f"human-executed frame {where}; name the flag column with human_col=..., fix the source labels, "
+                       "or pass allow_empty_takeover=True to keep takeover episodes the operator never took over")
 
 # %% ../nbs/00_data.ipynb #b773a8de
-def _assemble(info, cols, rows, epi, starts, lengths, ep_ids, src, ok, chunk_len, human_rule, extra, root) -> pd.DataFrame:
+def _assemble(cols, flags, rows, epi, starts, lengths, ep_ids, src, ok, chunk_len, human_rule, extra) -> pd.DataFrame:
     "Build the chunk DataFrame from chunk start rows `rows` and their episode positions `epi`."
     ends = _chunk_ends(rows, starts, lengths, chunk_len)
     n_frames = ends - rows
     t = cols["frame_index"][rows] // chunk_len
     n_chunks = np.bincount(epi, minlength=len(starts))[epi]
     last = np.r_[epi[1:] != epi[:-1], True]
-    flags = _as_bool(cols["human"], "human flag", root) if "human" in cols else np.zeros(len(cols["index"]), bool)
     human, frac = chunk_human(flags, rows, ends, human_rule)
     is_demo = src[epi] == 0
     out = pd.DataFrame({
@@ -309,7 +476,7 @@ def _assemble(info, cols, rows, epi, starts, lengths, ep_ids, src, ok, chunk_len
 def _per_root(value, n: int, name: str) -> list:
     "`value` repeated for each of `n` datasets, or checked to be a list of `n` values."
     if isinstance(value, (list, tuple)):
-        if len(value) != n: raise DatasetError(f"{name}: {len(value)} values for {n} datasets")
+        if len(value) != n: raise ValueError(f"{name}: {len(value)} values for {n} datasets")
         return list(value)
     return [value] * n
 
@@ -319,27 +486,91 @@ def next_rows(episode: np.ndarray) -> np.ndarray:
     nxt[np.r_[episode[1:] != episode[:-1], True]] = -1
     return nxt
 
+def _check_args(partial, human_rule, srcs, oks, eps, extra, names, allow):
+    "ValueErrors for bad argument values, before any dataset is read."
+    if not isinstance(partial, str) or partial not in ("keep", "drop"): raise ValueError(f"partial must be 'keep' or 'drop', got {partial!r}")
+    if not isinstance(human_rule, str) or human_rule not in HUMAN_RULES:
+        raise ValueError(f"human_rule must be one of {HUMAN_RULES}, got {human_rule!r}")
+    for v in srcs:
+        if v is not None and (not isinstance(v, str) or v not in SOURCES):
+            raise ValueError(f"source: unknown source label {v!r}; expected one of {SOURCES} (or a list per dataset)")
+    for v in oks:
+        if v is not None and not isinstance(v, (bool, np.bool_)) and not (_is_int(v) and v in (0, 1)):
+            raise ValueError(f"success must be True or False (or a list per dataset), got {v!r}")
+    for v in eps:
+        if v is not None and not isinstance(v, (str, Path, pd.DataFrame)):
+            raise ValueError(f"episodes must be a DataFrame or a CSV/parquet path, got {type(v).__name__}")
+    if not isinstance(extra, dict): raise ValueError(f"extra must be a dict {{column: aggregation}}, got {type(extra).__name__}")
+    for col, how in extra.items():
+        if not isinstance(how, str) or how not in AGGS: raise ValueError(f"extra[{col!r}]: unknown aggregation {how!r}; use one of {AGGS}")
+        if col in TABLE_COLUMNS: raise ValueError(f"extra[{col!r}]: name clashes with a chunk-table column")
+    for arg, v in names.items(): _name_arg(v, arg)
+    if not isinstance(allow, (bool, np.bool_)): raise ValueError(f"allow_empty_takeover must be True or False, got {allow!r}")
+
+# %% ../nbs/00_data.ipynb #775eeb3e
+def _dataset_entry(root, info, state_key, action_key, strict: bool) -> dict:
+    "What `attrs['datasets']` records of one dataset before its frames are read (keys resolved by `vector_keys`)."
+    fps = info["fps"]
+    try: sk, ak = vector_keys(info, state_key, action_key, root)
+    except DatasetError:
+        if strict or state_key is not None or action_key is not None: raise
+        sk = ak = None
+    shape = lambda k: list(info["features"][k]["shape"]) if k else None
+    return {"root": str(root), "fps": int(fps) if float(fps).is_integer() else fps, "state_key": sk, "action_key": ak,
+            "state_shape": shape(sk), "action_shape": shape(ak)}
+
+def _check_compatible(entries: list[dict]):
+    "Datasets combined into one table share the frame rate and the state and action shapes."
+    a = entries[0]
+    for b in entries[1:]:
+        if b["fps"] != a["fps"]:
+            raise DatasetError(f"{a['root']} ({a['fps']} fps) and {b['root']} ({b['fps']} fps): one chunk table cannot combine "
+                               "datasets with different frame rates (C frames would be a different time in each); "
+                               "resample one to the other's rate, or build one table per dataset")
+        for what in ("state", "action"):
+            if b[f"{what}_shape"] != a[f"{what}_shape"]:
+                raise DatasetError(f"{a['root']} ({what} {a[f'{what}_key']!r} {a[f'{what}_shape']}) and {b['root']} "
+                                   f"({what} {b[f'{what}_key']!r} {b[f'{what}_shape']}): different {what} shapes, one critic "
+                                   f"cannot read both; name matching features with {what}_key=[...] or build one table per dataset")
+
 # %% ../nbs/00_data.ipynb #009594e1
 def load_chunks(root: str | Path | list,  # a LeRobot v3.0 dataset folder, or a list of them (combined into one table)
-                chunk_len: int = 30,  # primitive actions (frames) per chunk, C
+                chunk_len: int | None = None,  # primitive actions (frames) per chunk, C; None: from chunk_s
                 partial: str = "keep",  # trailing partial chunk: "keep" (marked `partial`) or "drop"
                 human_rule: str = "majority",  # when a chunk counts as human-executed: see `HUMAN_RULES`
                 source: str | list | None = None,  # constant source for the dataset ("demo", "rollout", "takeover")
                 success: bool | list | None = None,  # constant episode outcome for the dataset
                 episodes=None,  # per-episode label table (DataFrame or CSV/parquet path) with episode_index, source/success
                 source_col: str = "source",  # per-frame source column (codes 0/1/2 or names)
-                success_col: str = "success",  # per-frame success column (value on the last frame counts)
-                human_col: str | None = "intervention",  # per-frame human-executed flag (HIL: complementary_info.is_intervention)
-                subtask_col: str | None = "subtask",  # per-frame sub-task id; -1 where absent
+                success_col: str | None = None,  # per-frame outcome column (last frame); None: success, next.success, next.reward
+                human_col: str | None = None,  # per-frame human flag; None: whichever of `HUMAN_COLS` exists
+                subtask_col: str | None = None,  # per-frame sub-task id; None: `subtask` if present, else -1
                 extra: dict | None = None,  # more per-frame columns to carry, {column: "first"|"last"|"mean"|"sum"|"max"|"min"}
+                chunk_s: float | None = None,  # seconds per chunk (C = fps * chunk_s); 1.0 when chunk_len is not given either
+                state_key: str | list | None = None,  # state feature per dataset (None: `vector_keys`' choice)
+                action_key: str | list | None = None,  # action feature per dataset (None: `vector_keys`' choice)
+                allow_empty_takeover: bool = False,  # keep takeover episodes without a human-executed frame (else an error)
                ) -> pd.DataFrame:
     "One row per action chunk, sorted by (episode, t), with the columns of `TABLE_COLUMNS` (+ `extra`)."
     roots = list(root) if isinstance(root, (list, tuple)) else [root]
-    if not roots: raise DatasetError("root: no dataset given")
-    srcs, oks, eps = (_per_root(v, len(roots), n) for v, n in ((source, "source"), (success, "success"), (episodes, "episodes")))
+    if not roots: raise ValueError("root: no dataset given")
+    n = len(roots)
+    srcs, oks, eps, sks, aks = (_per_root(v, n, name) for v, name in ((source, "source"), (success, "success"), (episodes, "episodes"),
+                                                                     (state_key, "state_key"), (action_key, "action_key")))
+    extra = {} if extra is None else extra
+    _check_args(partial, human_rule, srcs, oks, eps, extra, dict(source_col=source_col, success_col=success_col, human_col=human_col,
+                                                               subtask_col=subtask_col), allow_empty_takeover)
+    infos = [read_info(r) for r in roots]
+    C = [resolve_chunk_len(info["fps"], chunk_len, chunk_s, r) for r, info in zip(roots, infos)]
+    entries = [_dataset_entry(r, info, sks[i], aks[i], n > 1) for i, (r, info) in enumerate(zip(roots, infos))]
+    _check_compatible(entries)
     parts, offset = [], 0
     for i, r in enumerate(roots):
-        df = _chunks_of(r, chunk_len, partial, human_rule, srcs[i], oks[i], eps[i], source_col, success_col, human_col, subtask_col, extra)
+        o = dict(partial=partial, human_rule=human_rule, source=srcs[i], success=oks[i], episodes=eps[i], source_col=source_col,
+                 success_col=success_col, human_col=human_col, subtask_col=subtask_col, extra=dict(extra),
+                 allow_empty_takeover=bool(allow_empty_takeover))
+        df, labels = _chunks_of(Path(r), C[i], o)
+        entries[i].update(labels, fingerprint=data_fingerprint(r))
         df["dataset"], df["src_episode"] = np.int16(i), df["episode"].to_numpy()
         df["episode"] += offset
         offset = int(df["episode"].max()) + 1
@@ -350,17 +581,23 @@ def load_chunks(root: str | Path | list,  # a LeRobot v3.0 dataset folder, or a 
     for j, (name, col) in enumerate((("next_row", next_rows(out["episode"].to_numpy())), ("dataset", out.pop("dataset")),
                                      ("src_episode", out.pop("src_episode")))):
         out.insert(at + j, name, col)
-    out.attrs.update(chunk_len=chunk_len, fps=read_info(roots[0])["fps"], roots=[str(r) for r in roots])
+    fps = entries[0]["fps"]
+    out.attrs.update(chunk_len=C[0], chunk_s=C[0] / fps, fps=fps, roots=[str(r) for r in roots],
+                     success_rule=[e["success_rule"] for e in entries], datasets=entries)
     return out
 
 # %% ../nbs/00_data.ipynb #4cec3933
 def chunk_summary(table: pd.DataFrame) -> pd.DataFrame:
-    "Per source: episodes, chunks, human share, success rate, mean episode length in chunks, partial chunks."
+    "Per source: episodes, chunks, human share, success rate, mean episode length in chunks, partial chunks, success rule."
     g = table.groupby("source", observed=True)
+    rules = table.attrs.get("success_rule")
+    rule = (pd.Series(np.asarray(rules, object)[table["dataset"].to_numpy()], index=table.index) if rules is not None and "dataset" in table
+            else pd.Series("unknown", index=table.index))
     return pd.DataFrame({"episodes": g.episode.nunique(), "chunks": g.size(), "human_share": g.human.mean(),
                          "success_rate": g.apply(lambda d: d.loc[d.done == 1, "success"].mean(), include_groups=False),
                          "mean_len": g.apply(lambda d: d.loc[d.done == 1, "n_chunks"].mean(), include_groups=False),
-                         "partial": g.partial.sum()})
+                         "partial": g.partial.sum(),
+                         "success_rule": rule.groupby(table["source"], observed=True).agg(lambda r: "; ".join(dict.fromkeys(r)))})
 
 # %% ../nbs/00_data.ipynb #274806f5
 def example_root() -> Path:
@@ -381,14 +618,24 @@ def tour(root: str | Path | None = None):
     return table
 
 # %% ../nbs/00_data.ipynb #4e6b5a7f
-def frame_vectors(root, columns: list[str]) -> dict[str, np.ndarray]:
-    "Vector-valued frame columns (e.g. observation.state) of a dataset as (N, d) arrays, in file order."
-    files = sorted((Path(root) / "data").rglob("*.parquet"))
-    t = pa.concat_tables([pq.read_table(f, columns=columns) for f in files])
+def frame_vectors(root,  # a LeRobot dataset folder
+                  columns: list[str],  # vector-valued frame columns, e.g. ["observation.state", "action"]
+                  index=None,  # global `index` values to return the rows of (matched by value); None: every frame
+                  ) -> dict[str, np.ndarray]:
+    "Vector-valued frame columns (e.g. observation.state) of a dataset as (N, d) arrays, in file order or at `index`."
+    root = Path(root)
+    files = _parquet_files(root, "data")
+    have = set(_schema_names(files[0]))
+    if any(c not in have for c in columns): raise DatasetError(_missing(root, columns, have))
+    t = _concat([_read_parquet(f, columns=list(dict.fromkeys([*columns, "index"]))) for f in files], root)
+    rows = None if index is None else index_rows(t.column("index").to_numpy(), index, root)
     out = {}
     for c in columns:
         col = t.column(c).combine_chunks()
-        out[c] = col.flatten().to_numpy(zero_copy_only=False).reshape(len(col), -1)
+        if col.null_count: raise DatasetError(f"{root}: column {c!r} has {col.null_count} missing values")
+        flat = col.flatten() if pa.types.is_list(col.type) or pa.types.is_fixed_size_list(col.type) or pa.types.is_large_list(col.type) else col
+        v = flat.to_numpy(zero_copy_only=False).reshape(len(col), -1)
+        out[c] = v if rows is None else v[rows]
     return out
 
 # %% ../nbs/00_data.ipynb #1df510d0
