@@ -47,10 +47,15 @@ def test_matches_reference_loop(tmp_path, d):
     shutil.rmtree(root, ignore_errors=True)
     write_frames(root, fr)
     ref = reference(lengths, src, ok, human, C, partial, rule)
+    pos = np.r_[0, np.cumsum(lengths)]
+    if any(s == 2 and not human[pos[e]:pos[e + 1]].any() for e, s in enumerate(src)):    # a takeover without a human frame
+        with pytest.raises(DatasetError, match="have no human-executed frame in 'intervention'"):
+            load_chunks(root, chunk_len=C, partial=partial, human_rule=rule)
     if partial == "drop" and min(lengths) < C:
-        with pytest.raises(DatasetError, match="shorter than chunk_len"): load_chunks(root, chunk_len=C, partial=partial, human_rule=rule)
+        with pytest.raises(DatasetError, match="shorter than chunk_len"):
+            load_chunks(root, chunk_len=C, partial=partial, human_rule=rule, allow_empty_takeover=True)
         return
-    got = load_chunks(root, chunk_len=C, partial=partial, human_rule=rule)
+    got = load_chunks(root, chunk_len=C, partial=partial, human_rule=rule, allow_empty_takeover=True)
     for c in ref.columns:
         a, b = got[c].astype(str if c == "source" else ref[c].dtype).to_numpy(), ref[c].to_numpy()
         assert (np.allclose(a, b) if c == "rel_time" else (a == b).all()), c
@@ -77,7 +82,7 @@ def test_hil_float_intervention_flag(tmp_path):
 
 def test_source_names_as_strings(tmp_path):
     root = write_frames(tmp_path / "d", frames(source=np.array(["takeover"] * 10)))
-    assert load_chunks(root, chunk_len=5).source.tolist() == ["takeover"] * 2
+    assert load_chunks(root, chunk_len=5, allow_empty_takeover=True).source.tolist() == ["takeover"] * 2
     root2 = write_frames(tmp_path / "e", frames(source=np.array(["policy"] * 10)))
     with pytest.raises(ValueError, match="unknown source label 'policy'"): load_chunks(root2, chunk_len=5)
 
@@ -89,7 +94,8 @@ def test_meta_length_mismatch(tmp_path):
 
 def test_several_data_files_read_as_one(tmp_path):
     fr = pd.DataFrame({"episode_index": np.repeat([0, 1], 20), "frame_index": np.tile(np.arange(20), 2),
-                       "source": np.repeat([1, 2], 20), "success": np.repeat([False, True], 20)})
+                       "source": np.repeat([1, 2], 20), "success": np.repeat([False, True], 20),
+                       "intervention": np.r_[np.zeros(25, bool), np.ones(5, bool), np.zeros(10, bool)]})
     root = write_frames(tmp_path / "d", fr)
     whole = load_chunks(root, chunk_len=6)
     f = root / "data" / "chunk-000" / "file-000.parquet"
