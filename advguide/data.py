@@ -162,7 +162,7 @@ def _concat(tables, root) -> pa.Table:
     try: return pa.concat_tables(tables)
     except pa.ArrowException as e: raise DatasetError(f"{root}: the data files do not share one schema ({str(e)[:200]})") from None
 
-# %% ../nbs/00_data.ipynb #593095a1
+# %% ../nbs/00_data.ipynb #08b31e79
 def index_rows(index: np.ndarray,  # the dataset's `index` column, in file order (`read_frames(root, ["index"])`)
                wanted,  # global `index` values (e.g. a chunk table's `index` column)
                root="dataset",  # for messages
@@ -212,7 +212,7 @@ def chunk_starts(frame: np.ndarray, starts: np.ndarray, lengths: np.ndarray, chu
         rows = rows[frame[rows] + chunk_len <= ep_len]
     return rows
 
-# %% ../nbs/00_data.ipynb #246245ce
+# %% ../nbs/00_data.ipynb #ff387343
 def resolve_chunk_len(fps,  # the dataset's frame rate (info.json's `fps`)
                       chunk_len: int | None = None,  # frames per chunk, C
                       chunk_s: float | None = None,  # seconds per chunk (C = fps * chunk_s); default 1.0 when neither is given
@@ -281,7 +281,7 @@ def _per_episode(table, col, ep_ids, root):
     if vals.isna().any(): raise DatasetError(f"{root}: {col!r} label missing for episode {int(ep_ids[vals.isna().to_numpy()][0])}")
     return vals.to_numpy()
 
-# %% ../nbs/00_data.ipynb #27a81b5c
+# %% ../nbs/00_data.ipynb #1e893685
 HUMAN_COLS = ("intervention", "complementary_info.is_intervention")  # human-flag columns looked for, in this order
 SUCCESS_RULES = ("success= argument", "episodes table", "'{col}' column (last frame)", "'next.reward' > 0 (last frame)")
 
@@ -507,7 +507,7 @@ def _check_args(partial, human_rule, srcs, oks, eps, extra, names, allow):
     for arg, v in names.items(): _name_arg(v, arg)
     if not isinstance(allow, (bool, np.bool_)): raise ValueError(f"allow_empty_takeover must be True or False, got {allow!r}")
 
-# %% ../nbs/00_data.ipynb #41305ae9
+# %% ../nbs/00_data.ipynb #c96f6322
 def _dataset_entry(root, info, state_key, action_key, strict: bool) -> dict:
     "What `attrs['datasets']` records of one dataset before its frames are read (keys resolved by `vector_keys`)."
     fps = info["fps"]
