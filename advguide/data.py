@@ -15,10 +15,11 @@ import pyarrow.parquet as pq
 from .core import data_fingerprint
 
 # %% auto #0
-__all__ = ['SOURCES', 'TABLE_COLUMNS', 'V21_CONVERTER', 'HUMAN_RULES', 'HUMAN_COLS', 'SUCCESS_RULES', 'AGGS', 'DatasetError',
-           'read_info', 'vector_keys', 'read_episodes', 'read_frames', 'index_rows', 'frame_layout', 'chunk_starts',
-           'resolve_chunk_len', 'chunk_human', 'find_human_col', 'find_success_col', 'aggregate', 'next_rows',
-           'load_chunks', 'chunk_summary', 'example_root', 'tour', 'frame_vectors', 'camera_features', 'check_roots']
+__all__ = ['SOURCES', 'TABLE_COLUMNS', 'V21_CONVERTER', 'HUMAN_RULES', 'HUMAN_COLS', 'EMPTY_TAKEOVER', 'SUCCESS_RULES', 'AGGS',
+           'DatasetError', 'read_info', 'vector_keys', 'read_episodes', 'read_frames', 'index_rows', 'frame_layout',
+           'chunk_starts', 'resolve_chunk_len', 'chunk_human', 'find_human_col', 'find_success_col', 'aggregate',
+           'next_rows', 'load_chunks', 'chunk_summary', 'example_root', 'tour', 'frame_vectors', 'camera_features',
+           'check_roots']
 
 # %% ../nbs/00_data.ipynb #90e05926
 class DatasetError(ValueError):
@@ -283,6 +284,7 @@ def _per_episode(table, col, ep_ids, root):
 
 # %% ../nbs/00_data.ipynb #1e893685
 HUMAN_COLS = ("intervention", "complementary_info.is_intervention")  # human-flag columns looked for, in this order
+EMPTY_TAKEOVER = ("refuse", "refuse_all", "keep")  # takeover episodes without a human frame: refuse any, refuse a dataset of only such, keep
 SUCCESS_RULES = ("success= argument", "episodes table", "'{col}' column (last frame)", "'next.reward' > 0 (last frame)")
 
 def _name_arg(value, arg: str):
@@ -430,7 +432,7 @@ def _chunks_of(root, C, o) -> tuple[pd.DataFrame, dict]:
         raise DatasetError(f"{root}: episode {int(ep_ids[i])} has {lengths[i]} frames but meta/episodes says {mlen[i]}")
     src, ok, rule = _labels(root, cols, starts, lengths, ep_ids, o["source"], o["success"], table, names)
     flags = _as_bool(cols["human"], "human flag", root) if "human" in cols else np.zeros(len(ep), bool)
-    _check_takeovers(root, flags, starts, ep_ids, src, human_col, o["allow_empty_takeover"])
+    n_empty = _check_takeovers(root, flags, starts, ep_ids, src, human_col, o["empty_takeover"])
     rows = chunk_starts(fr, starts, lengths, C, o["partial"])
     ep_of_row = np.repeat(np.arange(len(starts)), lengths)
     kept = np.unique(ep_of_row[rows])
@@ -438,17 +440,23 @@ def _chunks_of(root, C, o) -> tuple[pd.DataFrame, dict]:
         short = ep_ids[np.setdiff1d(np.arange(len(starts)), kept)[0]]
         raise DatasetError(f"{root}: episode {int(short)} is shorter than chunk_len={C} and partial='drop' leaves it no chunk")
     out = _assemble(cols, flags, rows, ep_of_row[rows], starts, lengths, ep_ids, src, ok, C, o["human_rule"], o["extra"])
-    return out, {"human_col": human_col, "success_rule": rule}
+    return out, {"human_col": human_col, "success_rule": rule, "empty_takeovers": n_empty}
 
-def _check_takeovers(root, flags, starts, ep_ids, src, human_col, allow):
-    "A takeover episode without a single human-executed frame is a labelling error unless `allow`."
-    empty = (src == 2) & (np.add.reduceat(flags.astype(np.int64), starts) == 0)
-    if allow or not empty.any(): return
+def _check_takeovers(root, flags, starts, ep_ids, src, human_col, mode: str) -> int:
+    "Takeover episodes without a human-executed frame, refused under `mode` (`EMPTY_TAKEOVER`); returns how many were kept."
+    take = src == 2
+    empty = take & (np.add.reduceat(flags.astype(np.int64), starts) == 0)
+    n = int(empty.sum())
+    if mode == "keep" or n == 0 or (mode == "refuse_all" and n < int(take.sum())): return n
     ids = ep_ids[empty].tolist()
+    shown = f"{ids[:5]}{'...' if n > 5 else ''}"
     where = (f"in {human_col!r}" if human_col else f"(the dataset has no human-flag column: looked for {list(HUMAN_COLS)})")
-    raise DatasetError(f"{root}: {len(ids)} takeover episode(s) ({ids[:5]}{'...' if len(ids) > 5 else ''}) have no "
-                       f"human-executed frame {where}; name the flag column with human_col=..., fix the source labels, "
-                       "or pass allow_empty_takeover=True to keep takeover episodes the operator never took over")
+    fix = "name the flag column with human_col=..., fix the source labels, or pass empty_takeover='keep'"
+    if mode == "refuse_all":
+        raise DatasetError(f"{root}: none of its {n} takeover episode(s) ({shown}) has a human-executed frame {where}: the flag "
+                           f"column is missing or the wrong one; {fix}")
+    raise DatasetError(f"{root}: {n} takeover episode(s) ({shown}) have no human-executed frame {where}; {fix} "
+                       "(or 'refuse_all': refuse only a dataset none of whose takeovers has one)")
 
 # %% ../nbs/00_data.ipynb #b773a8de
 def _assemble(cols, flags, rows, epi, starts, lengths, ep_ids, src, ok, chunk_len, human_rule, extra) -> pd.DataFrame:
@@ -486,7 +494,7 @@ def next_rows(episode: np.ndarray) -> np.ndarray:
     nxt[np.r_[episode[1:] != episode[:-1], True]] = -1
     return nxt
 
-def _check_args(partial, human_rule, srcs, oks, eps, extra, names, allow):
+def _check_args(partial, human_rule, srcs, oks, eps, extra, names, empty_takeover):
     "ValueErrors for bad argument values, before any dataset is read."
     if not isinstance(partial, str) or partial not in ("keep", "drop"): raise ValueError(f"partial must be 'keep' or 'drop', got {partial!r}")
     if not isinstance(human_rule, str) or human_rule not in HUMAN_RULES:
@@ -505,7 +513,8 @@ def _check_args(partial, human_rule, srcs, oks, eps, extra, names, allow):
         if not isinstance(how, str) or how not in AGGS: raise ValueError(f"extra[{col!r}]: unknown aggregation {how!r}; use one of {AGGS}")
         if col in TABLE_COLUMNS: raise ValueError(f"extra[{col!r}]: name clashes with a chunk-table column")
     for arg, v in names.items(): _name_arg(v, arg)
-    if not isinstance(allow, (bool, np.bool_)): raise ValueError(f"allow_empty_takeover must be True or False, got {allow!r}")
+    if not isinstance(empty_takeover, str) or empty_takeover not in EMPTY_TAKEOVER:
+        raise ValueError(f"empty_takeover must be one of {EMPTY_TAKEOVER}, got {empty_takeover!r}")
 
 # %% ../nbs/00_data.ipynb #c96f6322
 def _dataset_entry(root, info, state_key, action_key, strict: bool) -> dict:
@@ -549,7 +558,7 @@ def load_chunks(root: str | Path | list,  # a LeRobot v3.0 dataset folder, or a 
                 chunk_s: float | None = None,  # seconds per chunk (C = fps * chunk_s); 1.0 when chunk_len is not given either
                 state_key: str | list | None = None,  # state feature per dataset (None: `vector_keys`' choice)
                 action_key: str | list | None = None,  # action feature per dataset (None: `vector_keys`' choice)
-                allow_empty_takeover: bool = False,  # keep takeover episodes without a human-executed frame (else an error)
+                empty_takeover: str = "refuse_all",  # takeover episodes without a human frame: see `EMPTY_TAKEOVER`
                ) -> pd.DataFrame:
     "One row per action chunk, sorted by (episode, t), with the columns of `TABLE_COLUMNS` (+ `extra`)."
     roots = list(root) if isinstance(root, (list, tuple)) else [root]
@@ -559,7 +568,7 @@ def load_chunks(root: str | Path | list,  # a LeRobot v3.0 dataset folder, or a 
                                                                      (state_key, "state_key"), (action_key, "action_key")))
     extra = {} if extra is None else extra
     _check_args(partial, human_rule, srcs, oks, eps, extra, dict(source_col=source_col, success_col=success_col, human_col=human_col,
-                                                               subtask_col=subtask_col), allow_empty_takeover)
+                                                               subtask_col=subtask_col), empty_takeover)
     infos = [read_info(r) for r in roots]
     C = [resolve_chunk_len(info["fps"], chunk_len, chunk_s, r) for r, info in zip(roots, infos)]
     entries = [_dataset_entry(r, info, sks[i], aks[i], n > 1) for i, (r, info) in enumerate(zip(roots, infos))]
@@ -568,7 +577,7 @@ def load_chunks(root: str | Path | list,  # a LeRobot v3.0 dataset folder, or a 
     for i, r in enumerate(roots):
         o = dict(partial=partial, human_rule=human_rule, source=srcs[i], success=oks[i], episodes=eps[i], source_col=source_col,
                  success_col=success_col, human_col=human_col, subtask_col=subtask_col, extra=dict(extra),
-                 allow_empty_takeover=bool(allow_empty_takeover))
+                 empty_takeover=empty_takeover)
         df, labels = _chunks_of(Path(r), C[i], o)
         entries[i].update(labels, fingerprint=data_fingerprint(r))
         df["dataset"], df["src_episode"] = np.int16(i), df["episode"].to_numpy()

@@ -100,7 +100,11 @@ case("data-both-human-cols", lambda ctx: load_chunks(
     _data_ds(ctx, "both", cols=("intervention", "complementary_info.is_intervention"))), DatasetError,
     "name the one that marks human-executed frames with human_col=...")
 case("data-takeover-without-human", lambda ctx: load_chunks(_data_ds(ctx, "nohuman", human=False)),
-     DatasetError, "1 takeover episode(s) ([2]) have no human-executed frame in 'intervention'")
+     DatasetError, "none of its 1 takeover episode(s) ([2]) has a human-executed frame in 'intervention'")
+case("data-takeover-strict", _data_load(empty_takeover="refuse", episodes=__import__("pandas").DataFrame(
+    {"episode_index": [0, 1, 2], "source": ["demo", "takeover", "takeover"]})), DatasetError,
+    "1 takeover episode(s) ([1]) have no human-executed frame in 'intervention'")
+case("data-empty-takeover-unknown", _data_load(empty_takeover="ignore"), ValueError, "empty_takeover must be one of")
 case("data-success-col-next-done", _data_load(success_col="next.done"), DatasetError, "next.done marks where an episode ends")
 case("data-success-col-missing", _data_load(success_col="sucess"), DatasetError, "missing column 'sucess' (success_col) (close: success")
 case("data-source-col-missing", _data_load(source_col="src"), DatasetError, "missing column 'src' (source_col)")

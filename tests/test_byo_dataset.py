@@ -91,7 +91,7 @@ def test_hil_flags_and_reward_found_without_naming(dsets):
 
 
 def test_dagger_bool_flags(dsets):
-    t = load_chunks(dsets["dagger"], source="takeover", success=True, allow_empty_takeover=True)
+    t = load_chunks(dsets["dagger"], source="takeover", success=True)
     assert t.attrs["chunk_len"] == 30 and t.attrs["datasets"][0]["human_col"] == "intervention"
     assert np.allclose(t.human_frac.to_numpy(), [12 / 30, 6 / 26, 0])
     assert t.attrs["success_rule"] == ["success= argument"]
@@ -133,13 +133,16 @@ def test_misspelled_column_names_list_the_close_ones(dsets):
 
 
 def test_takeover_without_a_human_frame(dsets):
-    with pytest.raises(DatasetError, match=r"1 takeover episode\(s\) \(\[2\]\) have no human-executed frame in "
-                                           r"'complementary_info.is_intervention'.*allow_empty_takeover=True"):
-        load_chunks(dsets["hil"], source="takeover")
-    t = load_chunks(dsets["hil"], source="takeover", allow_empty_takeover=True)
+    t = load_chunks(dsets["hil"], source="takeover")                    # episode 2 unassisted among assisted ones: kept
     assert (t.source == "takeover").all() and t.human_frac[t.episode == 2].eq(0).all()
-    with pytest.raises(DatasetError, match="the dataset has no human-flag column"):
+    assert t.attrs["datasets"][0]["empty_takeovers"] == 1
+    with pytest.raises(DatasetError, match=r"1 takeover episode\(s\) \(\[2\]\) have no human-executed frame in "
+                                           r"'complementary_info.is_intervention'.*empty_takeover='keep'"):
+        load_chunks(dsets["hil"], source="takeover", empty_takeover="refuse")
+    with pytest.raises(DatasetError, match=r"none of its 1 takeover episode\(s\) \(\[0\]\) has a human-executed frame "
+                                           r"\(the dataset has no human-flag column"):
         load_chunks(dsets["wide"], source="takeover", success=True)
+    assert load_chunks(dsets["wide"], source="takeover", success=True, empty_takeover="keep").human.sum() == 0
 
 
 def test_success_sources_in_order(dsets):
@@ -201,7 +204,7 @@ def test_chunks_in_seconds(dsets):
 
 def test_combining_records_every_dataset(dsets):
     roots = [dsets["dagger"], dsets["evals"]]
-    t = load_chunks(roots, source=["takeover", "rollout"], success=[True, None], allow_empty_takeover=True)
+    t = load_chunks(roots, source=["takeover", "rollout"], success=[True, None])
     assert t.attrs["roots"] == [str(r) for r in roots] and t.attrs["fps"] == 30 and t.attrs["chunk_len"] == 30
     ds = t.attrs["datasets"]
     assert [d["root"] for d in ds] == [str(r) for r in roots] and [d["fps"] for d in ds] == [30, 30]
@@ -306,7 +309,7 @@ def test_bad_argument_values_are_value_errors(dsets):
                     (dict(human_rule=1), "human_rule must be one of"), (dict(success="yes"), "success must be True or False"),
                     (dict(source="expert"), "unknown source label 'expert'"), (dict(extra={"next.reward": "median"}), "unknown aggregation"),
                     (dict(extra=["next.reward"]), "extra must be a dict"), (dict(human_col=3), "human_col must be a column name"),
-                    (dict(allow_empty_takeover="no"), "allow_empty_takeover must be True or False"),
+                    (dict(empty_takeover=False), "empty_takeover must be one of"),
                     (dict(source=["demo", "demo"]), "source: 2 values for 1 datasets")):
         with pytest.raises(ValueError, match=msg) as e: load_chunks(hil, episodes=lab, **kw)
         assert type(e.value) is ValueError, kw

@@ -22,7 +22,7 @@ def test_frames_only_dataset_opens_in_lerobot(tmp_path):
     root = write_frames(tmp_path / "f", fr)
     ds = LeRobotDataset("advguide/f", root=root)
     assert ds.num_frames == 98 and ds.num_episodes == 3
-    t = load_chunks(root, allow_empty_takeover=True)     # episode 2 is a takeover without a human flag column
+    t = load_chunks(root, empty_takeover="keep")     # episode 2 is a takeover without a human flag column
     assert t.n_chunks.tolist() == [2, 2, 2, 2, 1]
     for idx, ep, frame in t[["index", "src_episode", "frame"]].itertuples(index=False):
         it = ds[int(idx)]

@@ -48,14 +48,19 @@ def test_matches_reference_loop(tmp_path, d):
     write_frames(root, fr)
     ref = reference(lengths, src, ok, human, C, partial, rule)
     pos = np.r_[0, np.cumsum(lengths)]
-    if any(s == 2 and not human[pos[e]:pos[e + 1]].any() for e, s in enumerate(src)):    # a takeover without a human frame
+    empty = [s == 2 and not human[pos[e]:pos[e + 1]].any() for e, s in enumerate(src)]   # takeovers without a human frame
+    if any(empty):
         with pytest.raises(DatasetError, match="have no human-executed frame in 'intervention'"):
+            load_chunks(root, chunk_len=C, partial=partial, human_rule=rule, empty_takeover="refuse")
+    if any(empty) and sum(empty) == src.count(2):
+        with pytest.raises(DatasetError, match="none of its .* has a human-executed frame in 'intervention'"):
             load_chunks(root, chunk_len=C, partial=partial, human_rule=rule)
     if partial == "drop" and min(lengths) < C:
         with pytest.raises(DatasetError, match="shorter than chunk_len"):
-            load_chunks(root, chunk_len=C, partial=partial, human_rule=rule, allow_empty_takeover=True)
+            load_chunks(root, chunk_len=C, partial=partial, human_rule=rule, empty_takeover="keep")
         return
-    got = load_chunks(root, chunk_len=C, partial=partial, human_rule=rule, allow_empty_takeover=True)
+    got = load_chunks(root, chunk_len=C, partial=partial, human_rule=rule, empty_takeover="keep")
+    assert got.attrs["datasets"][0]["empty_takeovers"] == sum(empty)
     for c in ref.columns:
         a, b = got[c].astype(str if c == "source" else ref[c].dtype).to_numpy(), ref[c].to_numpy()
         assert (np.allclose(a, b) if c == "rel_time" else (a == b).all()), c
@@ -82,7 +87,7 @@ def test_hil_float_intervention_flag(tmp_path):
 
 def test_source_names_as_strings(tmp_path):
     root = write_frames(tmp_path / "d", frames(source=np.array(["takeover"] * 10)))
-    assert load_chunks(root, chunk_len=5, allow_empty_takeover=True).source.tolist() == ["takeover"] * 2
+    assert load_chunks(root, chunk_len=5, empty_takeover="keep").source.tolist() == ["takeover"] * 2
     root2 = write_frames(tmp_path / "e", frames(source=np.array(["policy"] * 10)))
     with pytest.raises(ValueError, match="unknown source label 'policy'"): load_chunks(root2, chunk_len=5)
 
