@@ -635,8 +635,9 @@ def frame_vectors(root,  # a LeRobot dataset folder
     root = Path(root)
     files = _parquet_files(root, "data")
     have = set(_schema_names(files[0]))
-    if any(c not in have for c in columns): raise DatasetError(_missing(root, columns, have))
-    t = _concat([_read_parquet(f, columns=list(dict.fromkeys([*columns, "index"]))) for f in files], root)
+    need = list(dict.fromkeys([*columns, *(["index"] if index is not None else [])]))
+    if any(c not in have for c in need): raise DatasetError(_missing(root, need, have))
+    t = _concat([_read_parquet(f, columns=need) for f in files], root)
     rows = None if index is None else index_rows(t.column("index").to_numpy(), index, root)
     out = {}
     for c in columns:
