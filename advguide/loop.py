@@ -4,14 +4,17 @@
 
 # %% ../nbs/02b_loop.ipynb #b00c0003
 from __future__ import annotations
-from dataclasses import asdict, is_dataclass
+import math
+import numbers
+from dataclasses import asdict, fields, is_dataclass
 from pathlib import Path
 import torch
 from fastprogress.fastprogress import progress_bar
 from .core import atomic_path, config_key, default_device, rank_device, rank_world
 
 # %% auto #0
-__all__ = ['CHECKPOINT_FORMAT', 'device_rank', 'save_checkpoint', 'load_checkpoint', 'train_loop']
+__all__ = ['SCHEDULE_FIELDS', 'CHECKPOINT_FORMAT', 'device_rank', 'check_settings', 'save_checkpoint', 'load_checkpoint',
+           'train_loop']
 
 # %% ../nbs/02b_loop.ipynb #b00c0007
 def device_rank(device=None,  # "cpu", "cuda", "cuda:1", ...; default cuda when available
@@ -21,8 +24,34 @@ def device_rank(device=None,  # "cpu", "cuda", "cuda:1", ...; default cuda when 
     rank, world = rank_world(device)
     return rank_device(device, world), rank, world
 
+# %% ../nbs/02b_loop.ipynb #e9d60103
+SCHEDULE_FIELDS = ("updates", "checkpoint_every", "batch_size")  # counts every trainer's schedule needs >= 1
+
+def _fits(value, kind: str) -> bool:
+    "Does `value` fit the annotation name `kind` (int, float, bool, str, None)?"
+    if kind == "None": return value is None
+    if kind == "bool": return isinstance(value, bool)
+    if kind == "str": return isinstance(value, str)
+    if kind == "int": return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if kind == "float": return isinstance(value, numbers.Real) and not isinstance(value, bool)
+    return True                                                                  # another annotation: not checked here
+
+def check_settings(cfg,  # a dataclass configuration (annotations as names: int, float, bool, str, X | None)
+                   at_least_one=SCHEDULE_FIELDS,  # integer fields that must be >= 1 (those `cfg` has)
+                   ):
+    "ValueError naming the first field of `cfg` that is not of its annotated type, a non-finite float, or a count below 1."
+    for f in fields(cfg):
+        v, kinds = getattr(cfg, f.name), [k.strip() for k in str(f.type).split("|")]
+        if not any(_fits(v, k) for k in kinds):
+            raise ValueError(f"{f.name} must be {' or '.join(kinds)}, got {v!r} ({type(v).__name__})")
+        if isinstance(v, numbers.Real) and not isinstance(v, bool) and not math.isfinite(v):
+            raise ValueError(f"{f.name} must be a finite number, got {v!r}")
+        if f.name in at_least_one and v < 1: raise ValueError(f"{f.name} must be >= 1, got {v!r}")
+    return cfg
+
 # %% ../nbs/02b_loop.ipynb #b00c0010
-CHECKPOINT_FORMAT = 2  # the layout `save_checkpoint` writes; files without it come from before the shared loop
+CHECKPOINT_FORMAT = 3  # the layout `save_checkpoint` writes (3: with the data fingerprint); older files are refused
+_KEYS = ("step", "cfg_key", "cfg", "data", "world", "device", "gens", "history", "parts")   # what a checkpoint holds
 
 def _state_of(part):
     "A part's state: a generator's state, or anything else's state_dict."
@@ -37,6 +66,15 @@ def _settings(cfg) -> dict:
     "A configuration as a plain dict, for the checkpoint and its error messages."
     return asdict(cfg) if is_dataclass(cfg) else dict(cfg)
 
+def _fresh(path) -> str:
+    "How to start fresh instead of resuming from `path`."
+    return f"pass another ckpt_dir, or delete {path}, to start fresh"
+
+def _differences(old: dict, new: dict, drop) -> str:
+    "The settings that differ between a checkpoint's configuration and this run's, as 'name: old -> new'."
+    keys = [k for k in sorted(set(old) | set(new)) if k not in drop and old.get(k) != new.get(k)]
+    return ", ".join(f"{k}: {old.get(k)!r} in the checkpoint, {new.get(k)!r} now" for k in keys) or "its hash differs"
+
 # %% ../nbs/02b_loop.ipynb #b00c0011
 def save_checkpoint(path,  # the checkpoint file
                     cfg,  # the run's configuration (a dataclass or a dict)
@@ -46,6 +84,7 @@ def save_checkpoint(path,  # the checkpoint file
                     history: list,  # per-step logs so far
                     per_rank: bool = False,  # each rank has its own batch generator: gather them all
                     drop=("checkpoint_every",),  # configuration fields that do not change the steps
+                    data: str | None = None,  # fingerprint of the data the run trains on
                     ):
     "Write a resumable checkpoint atomically (rank 0 writes; every rank calls it when `per_rank`)."
     rank, world = rank_world()
@@ -56,37 +95,63 @@ def save_checkpoint(path,  # the checkpoint file
         dist.all_gather_object(gens, gen.get_state())
     if rank: return
     state = {"format": CHECKPOINT_FORMAT, "step": step, "cfg_key": config_key(cfg, drop), "cfg": _settings(cfg),
-             "world": world, "device": gen.device.type, "gens": gens, "history": history,
+             "data": data, "world": world, "device": gen.device.type, "gens": gens, "history": history,
              "parts": {k: _state_of(p) for k, p in parts.items() if p is not None}}
     with atomic_path(path) as tmp: torch.save(state, tmp)
 
 # %% ../nbs/02b_loop.ipynb #b00c0012
+def _read_checkpoint(path) -> dict:
+    "The checkpoint dict at `path`, or a ValueError naming the file when it cannot be read or is not a checkpoint."
+    try: state = torch.load(path, map_location="cpu", weights_only=False)    # generator states must stay CPU tensors
+    except Exception as e:
+        raise ValueError(f"{path}: checkpoint cannot be read, it is truncated or corrupt ({type(e).__name__}: "
+                         f"{str(e).splitlines()[0] if str(e) else ''}): {_fresh(path)}") from None
+    if not isinstance(state, dict): raise ValueError(f"{path}: not a training checkpoint ({type(state).__name__}): {_fresh(path)}")
+    if state.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{path}: checkpoint was written by an older version of advguide (format {state.get('format')}, "
+                         f"this version writes {CHECKPOINT_FORMAT} with the data fingerprint) and cannot be resumed: {_fresh(path)}")
+    missing = [k for k in _KEYS if k not in state]
+    if missing: raise ValueError(f"{path}: checkpoint is corrupt (it lacks {missing}): {_fresh(path)}")
+    return state
+
 def load_checkpoint(path,  # the checkpoint file
                     cfg,  # this run's configuration: it must hash as the checkpoint's did
                     parts: dict,  # name -> module, optimizer, scheduler or generator to restore (None: skipped)
                     gen: torch.Generator,  # this rank's batch generator
                     per_rank: bool = False,  # each rank has its own batch generator (the world size must match)
                     drop=("checkpoint_every",),  # configuration fields that do not change the steps
+                    data: str | None = None,  # fingerprint of this run's data: it must be the checkpoint's
                     ) -> tuple[int, list]:
     "Restore a checkpoint into `parts` and `gen`; returns (step, history). A checkpoint of another run is an error."
     rank, world = rank_world()
-    state = torch.load(path, map_location="cpu", weights_only=False)       # generator states must stay CPU tensors
-    if state.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: checkpoint was written by an older version of advguide (before the shared training "
-                         "loop) and cannot be resumed: delete it, or pass another ckpt_dir, to start fresh")
+    state = _read_checkpoint(path)
+    if state["data"] != data:
+        raise ValueError(f"{path}: checkpoint was trained on other data (data fingerprint {state['data']}, this run's "
+                         f"is {data}); it is kept as it is: {_fresh(path)}")
     if state["cfg_key"] != config_key(cfg, drop):
-        raise ValueError(f"{path}: checkpoint was written with another configuration ({state['cfg']})")
+        raise ValueError(f"{path}: checkpoint was written with another configuration "
+                         f"({_differences(state['cfg'], _settings(cfg), drop)}): {_fresh(path)}")
     if per_rank and len(state["gens"]) != world:
         raise ValueError(f"{path}: checkpoint was written by {len(state['gens'])} processes, this run has {world}")
     if state["device"] != gen.device.type:
         raise ValueError(f"{path}: checkpoint was written on {state['device']}, this run is on {gen.device.type}: "
                          "its batch order cannot resume exactly")
-    for name, part in parts.items():
-        if part is not None: _restore(part, state["parts"][name])
-    gen.set_state(state["gens"][rank if per_rank else 0])
+    try:
+        for name, part in parts.items():
+            if part is not None: _restore(part, state["parts"][name])
+        gen.set_state(state["gens"][rank if per_rank else 0])
+    except (KeyError, RuntimeError, ValueError, TypeError) as e:
+        raise ValueError(f"{path}: checkpoint does not fit this run ({type(e).__name__}: {str(e).splitlines()[0]}): "
+                         f"{_fresh(path)}") from None
     return state["step"], state["history"]
 
 # %% ../nbs/02b_loop.ipynb #b00c0014
+def _remove_orphans(path: Path):
+    "Delete the temporary files a killed checkpoint write left beside `path` (rank 0: the only writer)."
+    if rank_world()[0]: return
+    for tmp in path.parent.glob(f".{path.name}.*{path.suffix or '.tmp'}"):
+        if tmp.is_file(): tmp.unlink(missing_ok=True)
+
 def train_loop(update,  # update(step) -> the step's log (a dict): one training step
                cfg,  # configuration with `updates` and `checkpoint_every`; its hash guards resumption
                parts: dict,  # what a checkpoint holds beside the batch generator (see `save_checkpoint`)
@@ -98,12 +163,21 @@ def train_loop(update,  # update(step) -> the step's log (a dict): one training 
                wrap=None,  # called once after resuming, before the first step (e.g. DDP wrapping)
                per_rank: bool = False,  # each rank has its own batch generator
                drop=("checkpoint_every",),  # configuration fields that do not change the steps
+               data: str | None = None,  # fingerprint of the data `update` trains on (kept in the checkpoint)
                ) -> list:
     "Run `update` from the checkpoint's step (or 0) to `cfg.updates` (or `stop_at`); returns the per-step logs."
-    ck = dict(cfg=cfg, parts=parts, gen=gen, per_rank=per_rank, drop=drop)
+    if is_dataclass(cfg): check_settings(cfg, [k for k in ("updates", "checkpoint_every") if hasattr(cfg, k)])
+    if stop_at is not None and (isinstance(stop_at, bool) or not isinstance(stop_at, numbers.Integral) or stop_at < 0):
+        raise ValueError(f"stop_at must be an integer >= 0 or None, got {stop_at!r}")
+    ck = dict(cfg=cfg, parts=parts, gen=gen, per_rank=per_rank, drop=drop, data=data)
+    if path: _remove_orphans(Path(path))
     start, history = load_checkpoint(path, **ck) if path and Path(path).is_file() else (0, [])
-    if wrap is not None: wrap()
     end = min(cfg.updates, stop_at if stop_at is not None else cfg.updates)
+    if start > end:
+        name = "updates" if end == cfg.updates else "stop_at"
+        raise ValueError(f"{path}: checkpoint has {start} updates done, past this run's {name}={end}: returning it would "
+                         f"give a model trained longer than asked. Pass {name} >= {start} to continue it, or {_fresh(path)}")
+    if wrap is not None: wrap()
     bar = progress_bar(range(start, end), display=progress and end > start and rank_world()[0] == 0)
     for step in bar:
         history.append(update(step))
