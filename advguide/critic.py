@@ -15,14 +15,15 @@ import torch.nn as nn
 import torch.nn.functional as F
 from fastcore.basics import patch
 from .advantage import mc_returns
-from .core import atomic_path, unwrap, wrap_ddp
+from .core import array_fingerprint, atomic_path, unwrap, wrap_ddp
+from .data import DatasetError
 from .embed import ChunkFeatures
-from .loop import device_rank, train_loop
+from .loop import SCHEDULE_FIELDS, check_settings, device_rank, train_loop
 
 # %% auto #0
-__all__ = ['METHODS', 'CriticConfig', 'paper_config', 'Standardize', 'ValueNet', 'expectile_loss', 'td_loss', 'mc_loss',
-           'CriticData', 'LinearGaussianSampler', 'Critic', 'train_critic', 'critic_outputs', 'save_outputs',
-           'load_outputs', 'chain_dataset', 'chain_values']
+__all__ = ['METHODS', 'TRANSITION_COLUMNS', 'CriticConfig', 'paper_config', 'Standardize', 'ValueNet', 'expectile_loss',
+           'td_loss', 'mc_loss', 'CriticData', 'LinearGaussianSampler', 'Critic', 'critic_fingerprint', 'train_critic',
+           'critic_outputs', 'save_outputs', 'load_outputs', 'chain_dataset', 'chain_values']
 
 # %% ../nbs/03_critic.ipynb #f6f06d4c
 METHODS = ("iql", "sarsa", "aloe", "mc")
@@ -49,10 +50,17 @@ class CriticConfig:
     seed: int = 0  # seed of initialisation and batch sampling
 
     def __post_init__(self):
+        check_settings(self, SCHEDULE_FIELDS + ("d_model", "n_heads", "n_layers", "hidden", "action_group", "policy_samples"))
         if self.method not in METHODS: raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.arch not in ("transformer", "mlp"): raise ValueError(f"arch must be 'transformer' or 'mlp', got {self.arch!r}")
         if self.tau is None and self.method in ("iql", "sarsa"): self.tau = 0.8 if self.method == "iql" else 0.5
         if self.tau is not None and not 0 < self.tau < 1: raise ValueError(f"tau must be in (0, 1), got {self.tau!r}")
+        for name, lo, hi in (("gamma", 0, 1), ("ema", 0, 1)):
+            if not lo <= getattr(self, name) <= hi: raise ValueError(f"{name} must be in [{lo}, {hi}], got {getattr(self, name)!r}")
+        if not self.lr > 0 or not self.grad_clip > 0: raise ValueError(f"lr and grad_clip must be > 0, got {self.lr!r} and {self.grad_clip!r}")
+        if self.weight_decay < 0: raise ValueError(f"weight_decay must be >= 0, got {self.weight_decay!r}")
+        if self.arch == "transformer" and self.d_model % self.n_heads:
+            raise ValueError(f"d_model={self.d_model} must be a multiple of n_heads={self.n_heads}")
 
 def paper_config(**kw) -> CriticConfig:
     "The paper-scale preset: 10,000 updates at batch 2048, a wider and deeper Transformer."
@@ -63,9 +71,10 @@ class Standardize(nn.Module):
     "Fixed (x - mean) / std with statistics from the training data."
     def __init__(self, x: torch.Tensor):
         super().__init__()
-        flat = x.reshape(-1, x.shape[-1]).float()
-        self.register_buffer("mean", flat.mean(0))
-        self.register_buffer("std", flat.std(0).clamp_min(1e-6))
+        flat = x.flatten(0, -2).float()                                 # (rows, features), also for zero features
+        empty = len(flat) == 0                                          # no camera: nothing to standardize
+        self.register_buffer("mean", flat.new_zeros(flat.shape[1]) if empty else flat.mean(0))
+        self.register_buffer("std", flat.new_ones(flat.shape[1]) if empty else flat.std(0).clamp_min(1e-6))
     def forward(self, x): return (x - self.mean) / self.std
 
 # %% ../nbs/03_critic.ipynb #74eadfd6
@@ -84,7 +93,7 @@ class ValueNet(nn.Module):
             layers += [m for _ in range(cfg.n_layers - 1) for m in (nn.Linear(cfg.hidden, cfg.hidden), nn.GELU())]
             self.mlp = nn.Sequential(*layers, nn.Linear(cfg.hidden, 1))
             return
-        self.cam = nn.Linear(img.shape[2], d)
+        self.cam = nn.Linear(img.shape[2], d) if n_cam else None               # no camera: state and action tokens only
         self.state = nn.Linear(st.shape[1], d)
         self.pos = nn.Parameter(torch.randn(n_cam + 1 + n_grp, d) * 0.02)
         if with_action: self.act = nn.Linear(example["act"].shape[2], d)
@@ -98,7 +107,7 @@ class ValueNet(nn.Module):
         if self.cfg.arch == "mlp":
             parts = [img.flatten(1), state] + ([act.flatten(1)] if self.with_action else [])
             return self.mlp(torch.cat(parts, 1)).squeeze(-1)
-        tok = [self.cam(img), self.state(state)[:, None]] + ([self.act(act)] if self.with_action else [])
+        tok = ([self.cam(img)] if self.cam is not None else []) + [self.state(state)[:, None]] + ([self.act(act)] if self.with_action else [])
         x = torch.cat(tok, 1) + self.pos
         return self.head(self.encoder(x).mean(1)).squeeze(-1)
 
@@ -116,18 +125,54 @@ def mc_loss(v: torch.Tensor, returns: torch.Tensor) -> torch.Tensor:
     "MSE of V to the Monte Carlo return."
     return F.mse_loss(v, returns)
 
+# %% ../nbs/03_critic.ipynb #c7a7adf6
+TRANSITION_COLUMNS = ("episode", "reward", "done", "next_row")  # the chunk-table columns a critic reads
+
+def _check_features(feats: ChunkFeatures, n: int):
+    "ValueError naming the feature array whose shape is not (N, cameras, dim), (N, state_dim) or (N, C, action_dim)."
+    for name, a, nd, shape in (("images", feats.images, 3, "(N, cameras, dim)"), ("state", feats.state, 2, "(N, state_dim)"),
+                               ("actions", feats.actions, 3, "(N, C, action_dim)")):
+        if np.ndim(a) != nd or len(a) != n: raise ValueError(f"features.{name} must be {shape} with N = {n}, got shape {np.shape(a)}")
+
+def _check_transitions(table: pd.DataFrame):
+    "DatasetError naming the column or row of `table` that is not a chunk-level transition."
+    missing = [c for c in TRANSITION_COLUMNS if c not in table]
+    if missing: raise DatasetError(f"the chunk table lacks the columns {missing}: build it with advguide.data.load_chunks")
+    for c in TRANSITION_COLUMNS:
+        if not pd.api.types.is_numeric_dtype(table[c]) or (pd.api.types.is_bool_dtype(table[c]) and c != "done"):
+            raise DatasetError(f"chunk table column {c!r} must be numeric, got dtype {table[c].dtype}")
+    done, nxt, ep, n = table.done.to_numpy(), table.next_row.to_numpy(), table.episode.to_numpy(), len(table)
+    if not np.isin(done, [0, 1]).all():
+        r = int(np.flatnonzero(~np.isin(done, [0, 1]))[0])
+        raise DatasetError(f"chunk table column 'done' must be 0 or 1, got {done[r]} at row {r}")
+    out = (nxt != np.round(nxt)) | (nxt < -1) | (nxt >= n)
+    if out.any():
+        r = int(np.flatnonzero(out)[0])
+        raise DatasetError(f"next_row at row {r} is {nxt[r]}: not a row of the chunk table (0..{n - 1}, or -1 at an "
+                           "episode's last chunk)")
+    to = np.where(nxt >= 0, nxt, np.arange(n)).astype(np.int64)
+    later = table.t.to_numpy()[to] > table.t.to_numpy() if "t" in table else to > np.arange(n)
+    bad = (nxt >= 0) & ((ep[to] != ep) | ~later)
+    if bad.any():
+        r = int(np.flatnonzero(bad)[0])
+        raise DatasetError(f"next_row at row {r} points to row {to[r]} (episode {ep[to[r]]}), not to a later chunk of "
+                           f"row {r}'s episode {ep[r]}: next_row must be the next chunk of the same episode "
+                           "(advguide.data.next_rows), or -1")
+
 # %% ../nbs/03_critic.ipynb #36fa664e
 class CriticData:
     "Aligned transition tensors for critic training; `batch(idx)` gathers one batch."
     def __init__(self, table: pd.DataFrame, feats: ChunkFeatures, cfg: CriticConfig, device="cpu"):
         n = len(table)
         if len(feats) != n: raise ValueError(f"features have {len(feats)} rows, the chunk table has {n}")
+        _check_features(feats, n)
+        _check_transitions(table)
         for name, a in (("camera embeddings", feats.images), ("state", feats.state), ("actions", feats.actions), ("reward", table.reward.to_numpy())):
             if not np.isfinite(a).all(): raise ValueError(f"{name} contain NaN or inf")
         C, A = feats.actions.shape[1:]
         g = cfg.action_group
         if C % g: raise ValueError(f"action_group={g} must divide the chunk length {C}")
-        nxt = table.next_row.to_numpy()
+        nxt = table.next_row.to_numpy().astype(np.int64)
         nxt = np.where(nxt < 0, np.arange(n), nxt)
         t = lambda a, dt=torch.float32: torch.as_tensor(np.ascontiguousarray(a), dtype=dt, device=device)
         self.img, self.state, self.act = t(feats.images), t(feats.state), t(feats.actions.reshape(n, C // g, g * A))
@@ -258,6 +303,16 @@ def _distribute(self: Critic, device):
     for name in ("q", "v"):
         if getattr(self, name) is not None: setattr(self, name, wrap_ddp(getattr(self, name), device))
 
+# %% ../nbs/03_critic.ipynb #87fa43a9
+def critic_fingerprint(table: pd.DataFrame,  # the chunk table
+                       feats: ChunkFeatures,  # its features
+                       cfg: CriticConfig,  # the configuration (ALOE's default sampler also reads `source`)
+                       sampler_given: bool = False,  # ALOE: a sampler was passed (the table's `source` is not read)
+                       ) -> str:
+    "The data fingerprint of a critic's training run: a hash of exactly the arrays `train_critic` reads."
+    cols = list(TRANSITION_COLUMNS) + (["source"] if cfg.method == "aloe" and not sampler_given else [])
+    return array_fingerprint(feats.images, feats.state, feats.actions, *(table[c].astype(str) if c == "source" else table[c] for c in cols))
+
 # %% ../nbs/03_critic.ipynb #a593bd6f
 def train_critic(table: pd.DataFrame,  # the chunk table
                  feats: ChunkFeatures,  # its per-chunk features (advguide.embed.chunk_features)
@@ -270,9 +325,11 @@ def train_critic(table: pd.DataFrame,  # the chunk table
                 ) -> tuple[Critic, list]:
     "Train a critic; returns (critic, loss history)."
     cfg = cfg or CriticConfig()
+    if not isinstance(cfg, CriticConfig): raise ValueError(f"cfg must be a CriticConfig, got {type(cfg).__name__}")
     device, rank, world = device_rank(device)
-    data = CriticData(table, feats, cfg, device)
+    data, sampler_given = CriticData(table, feats, cfg, device), sampler is not None
     if cfg.method == "aloe" and sampler is None:
+        if "source" not in table: raise DatasetError("ALOE's default sampler fits the demo rows: the chunk table lacks 'source'")
         demo = np.flatnonzero((table.source == "demo").to_numpy())
         sampler = LinearGaussianSampler().fit(data, demo if len(demo) > 1 else None)
     critic = Critic(cfg, data, sampler).to(device)
@@ -283,7 +340,8 @@ def train_critic(table: pd.DataFrame,  # the chunk table
     history = train_loop(update, cfg, parts, gen, path=Path(ckpt_dir) / "critic.pt" if ckpt_dir else None,
                          stop_at=stop_at, progress=progress, comment=lambda log: " ".join(f"{k} {v:.4f}" for k, v in log.items()),
                          wrap=(lambda: critic._distribute(device)) if world > 1 else None,
-                         per_rank=True, drop=("updates", "checkpoint_every"))
+                         per_rank=True, drop=("updates", "checkpoint_every"),
+                         data=critic_fingerprint(table, feats, cfg, sampler_given) if ckpt_dir else None)
     for name in ("q", "v"):                                                        # no DDP wrapper outlives training
         if getattr(critic, name) is not None: setattr(critic, name, unwrap(getattr(critic, name)))
     critic.data = data
@@ -293,6 +351,8 @@ def train_critic(table: pd.DataFrame,  # the chunk table
 @torch.no_grad()
 def critic_outputs(critic: Critic, batch_size: int = 4096) -> pd.DataFrame:
     "Per-row q, v, v_target of a trained critic (aligned with the chunk table it was trained on)."
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size must be an integer >= 1, got {batch_size!r}")
     data, cfg, cols = critic.data, critic.cfg, {"q": [], "v": [], "v_target": []}
     gen = torch.Generator(device=data.img.device).manual_seed(cfg.seed + 2)
     for s in range(0, data.n, batch_size):
