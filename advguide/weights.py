@@ -4,37 +4,78 @@
 
 # %% ../nbs/08_weights.ipynb #d7f44136
 from __future__ import annotations
+import math
+import numbers
 import numpy as np
 import pandas as pd
-from .core import as_1d, is_torch
+from .core import as_1d, is_torch, to_numpy
 
 # %% auto #0
 __all__ = ['CONDITIONS', 'dagger_weights', 'advantage_weights', 'filter_weights', 'batch_weights', 'weighted_loss',
            'dist_weighted_loss', 'effective_sample_size', 'weight_mass', 'exposure']
+
+# %% ../nbs/08_weights.ipynb #19c9719c
+def _finite(name: str, x) -> float:
+    "`x` as a float when it is a finite real number, else a ValueError naming the argument."
+    if isinstance(x, bool) or not isinstance(x, numbers.Real) or not math.isfinite(x):
+        raise ValueError(f"{name} must be a finite number, got {x!r}")
+    return float(x)
+
+def _device_ok(x, ok) -> bool:
+    "Does the elementwise test `ok(x)` hold everywhere? One reduction on x's device and one boolean read by the host."
+    return bool(ok(x).all())
+
+def _check_human(h: np.ndarray) -> np.ndarray:
+    "Human flags as a 1-D numpy array of 0/1 (or bool), else a ValueError naming the first bad row."
+    h = as_1d("human", h)
+    if h.dtype != bool and not np.isin(h, [0, 1]).all():
+        r = int(np.flatnonzero(~np.isin(h, [0, 1]))[0])
+        raise ValueError(f"human must be boolean (0/1), got {h[r]} at row {r}")
+    return h
+
+def _check_w(w: np.ndarray) -> np.ndarray:
+    "Weights as a 1-D finite numpy array without negatives, else a ValueError naming the first bad row."
+    w = as_1d("w", w)
+    if (w < 0).any(): raise ValueError(f"w has a negative weight at row {int(np.flatnonzero(w < 0)[0])}")
+    return w
+
+def _check_torch(name: str, x, ok, check):
+    "Torch input `x` passes `ok` (one device-side reduction); else the numpy `check` of a host copy raises its message."
+    if _device_ok(x, ok): return x
+    check(to_numpy(x))
+    raise ValueError(f"{name} has values out of range")            # `check` accepted what `ok` refused: never silent
 
 # %% ../nbs/08_weights.ipynb #0a8d7f72
 def dagger_weights(human):
     "DAgger weights: 1.0 for human-executed samples, 0.0 for autonomous ones."
     if is_torch(human):
         import torch
+        if human.dtype != torch.bool: _check_torch("human", human, lambda h: (h == 0) | (h == 1), _check_human)
         return human.to(torch.float32)
-    h = as_1d("human", human)
-    if h.dtype != bool and not np.isin(h, [0, 1]).all(): raise ValueError("human must be boolean (0/1)")
-    return h.astype(np.float64)
+    return _check_human(human).astype(np.float64)
+
+def _z(z):
+    "z, checked finite (torch: on its device)."
+    if not is_torch(z): return as_1d("z", z)
+    import torch
+    return _check_torch("z", z, torch.isfinite, lambda a: as_1d("z", a))
 
 def advantage_weights(z, beta: float = 1.0, clip: float = 2.0):
     "AWR-style weights exp(clip(beta z, -c, c))."
-    if not clip >= 0: raise ValueError(f"clip must be >= 0, got {clip!r}")
+    beta = _finite("beta", beta)
+    if isinstance(clip, bool) or not isinstance(clip, numbers.Real) or not 0 <= clip < math.inf:
+        raise ValueError(f"clip must be >= 0 and finite, got {clip!r}")
+    z = _z(z)
     if is_torch(z): return (beta * z).clamp(-clip, clip).exp()
-    return np.exp(np.clip(beta * as_1d("z", z), -clip, clip))
+    return np.exp(np.clip(beta * z, -clip, clip))
 
 def filter_weights(z, q: float = 0.5):
     "Hard filter: 1 where z is strictly above the batch q-quantile, else 0."
-    if not 0 <= q <= 1: raise ValueError(f"q must be in [0, 1], got {q!r}")
-    if is_torch(z):
+    if not 0 <= _finite("q", q) <= 1: raise ValueError(f"q must be in [0, 1], got {q!r}")
+    a = _z(z)
+    if is_torch(a):
         import torch
-        return (z > torch.quantile(z.float(), q)).float()
-    a = as_1d("z", z)
+        return (a > torch.quantile(a.float(), q)).float()
     if len(a) == 0: raise ValueError("z is empty: the batch quantile is undefined")
     return (a > np.quantile(a, q)).astype(np.float64)
 
@@ -54,15 +95,19 @@ def batch_weights(condition: str, z=None, human=None, beta: float = 1.0, clip: f
     return advantage_weights(z, beta, clip) if condition == "weight" else filter_weights(z, q)
 
 # %% ../nbs/08_weights.ipynb #a016bf0b
+def _torch_w(losses, w):
+    "Torch weights of `losses`: the same shape, no negative or NaN weight (one device-side check)."
+    if tuple(w.shape) != tuple(losses.shape): raise ValueError(f"w has shape {tuple(w.shape)}, losses has shape {tuple(losses.shape)}")
+    return _check_torch("w", w, lambda a: a >= 0, _check_w)                        # NaN >= 0 is False: refused too
+
 def weighted_loss(losses, w):
     "Eq. 5: sum(w * loss) / sum(w); numpy input with sum(w) = 0 is an error, torch input gives 0 (skip the step)."
     if is_torch(losses) or is_torch(w):
         import torch
-        num, den = (w * losses).sum(), w.sum()
+        num, den = (_torch_w(losses, w) * losses).sum(), w.sum()
         return num / den.clamp_min(torch.finfo(den.dtype).tiny)
-    l, ww = as_1d("losses", losses), as_1d("w", w)
+    l, ww = as_1d("losses", losses), _check_w(w)
     if len(l) != len(ww): raise ValueError(f"w has {len(ww)} rows, losses has {len(l)}")
-    if (ww < 0).any(): raise ValueError(f"w has a negative weight at row {int(np.flatnonzero(ww < 0)[0])}")
     if ww.sum() <= 0: raise ValueError("the weights of this batch sum to 0: the weighted objective is undefined (skip the batch)")
     return float((ww * l).sum() / ww.sum())
 
@@ -71,7 +116,7 @@ def dist_weighted_loss(losses, w):
     "Eq. 5 over the global batch under torch.distributed (DDP-averaged gradients match the global objective)."
     import torch, torch.distributed as dist
     if not (dist.is_available() and dist.is_initialized()): return weighted_loss(losses, w)
-    den = w.sum().detach().clone()
+    den = _torch_w(losses, w).sum().detach().clone()
     dist.all_reduce(den)
     return (w * losses).sum() * dist.get_world_size() / den.clamp_min(torch.finfo(den.dtype).tiny)
 

@@ -1,4 +1,5 @@
 """advantage / calibrate / weights / eta_squared against plain, obviously-correct loops, plus property tests."""
+import re
 import numpy as np
 import pandas as pd
 import pytest
@@ -215,3 +216,24 @@ def test_weighted_loss_and_ess_match_definitions():
     assert abs(effective_sample_size(w) - w.sum() ** 2 / (w ** 2).sum()) < 1e-12
     assert dagger_weights(np.array([1, 0])).tolist() == [1.0, 0.0]
     with pytest.raises(ValueError, match="w has NaN"): weighted_loss(l, np.r_[w[:49], np.nan])
+
+@pytest.mark.parametrize("fn,args,phrase", [
+    (advantage_weights, ([0.0, np.nan, 1.0],), "z has NaN or inf at row 1"),
+    (filter_weights, ([0.0, 1.0, -np.inf],), "z has NaN or inf at row 2"),
+    (lambda z: advantage_weights(z, beta=float("nan")), ([0.0, 1.0],), "beta must be a finite number"),
+    (lambda z: advantage_weights(z, clip=float("inf")), ([0.0, 1.0],), "clip must be >= 0 and finite"),
+    (dagger_weights, ([0.0, 2.0, -1.0],), "human must be boolean (0/1), got 2.0 at row 1"),
+    (dagger_weights, ([1.0, np.nan],), "human has NaN or inf at row 1"),
+    (weighted_loss, ([1.0, 1.0, 1.0], [1.0, -1.0, 1.0]), "w has a negative weight at row 1"),
+    (weighted_loss, ([1.0, 1.0, 1.0], [1.0, np.nan, 1.0]), "w has NaN or inf at row 1"),
+])
+def test_torch_weights_refuse_what_numpy_refuses(fn, args, phrase):
+    torch = pytest.importorskip("torch")
+    for conv in (np.array, lambda a: torch.tensor(a, dtype=torch.float32)):
+        with pytest.raises(ValueError, match=re.escape(phrase)): fn(*map(conv, args))
+
+def test_weights_import_without_torch():
+    import subprocess, sys
+    code = "import sys, advguide.weights; assert 'torch' not in sys.modules, 'advguide.weights imported torch'"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
