@@ -14,17 +14,18 @@ import pandas as pd
 import torch
 import torch.nn as nn
 from fastcore.basics import patch
-from .core import share, unwrap, wrap_ddp
+from .core import array_fingerprint, data_fingerprint, share, unwrap, wrap_ddp
 from .data import SOURCES, camera_features, check_roots, frame_vectors, read_frames
 from .embed import ChunkFeatures, chunk_frames
-from .loop import device_rank, train_loop
+from .loop import SCHEDULE_FIELDS, check_settings, device_rank, train_loop
 from .weights import CONDITIONS, batch_weights
 
 # %% auto #0
 __all__ = ['sample_time', 'flow_path', 'flow_matching_loss', 'ActorConfig', 'paper_actor_config', 'lr_factor', 'time_embedding',
            'VelocityNet', 'ActorData', 'Actor', 'actor_weights', 'weight_log', 'actor_update', 'train_actor',
-           'toy_mixture', 'good_share', 'load_policy', 'frame_labels', 'PolicyBatches', 'policy_processor',
-           'policy_losses', 'train_policy', 'frame_samples', 'ActorPolicy', 'save_actor', 'load_actor']
+           'toy_mixture', 'good_share', 'load_policy', 'frame_labels', 'dataset_identity', 'PolicyBatches',
+           'policy_processor', 'policy_losses', 'train_policy', 'frame_samples', 'ActorPolicy', 'save_actor',
+           'load_actor']
 
 # %% ../nbs/09_actor.ipynb #f8c00695
 def sample_time(n: int,  # number of times to draw
@@ -83,11 +84,16 @@ class ActorConfig:
     seed: int = 0  # seed of initialisation, batches, noise and times
 
     def __post_init__(self):
+        check_settings(self, SCHEDULE_FIELDS + ("hidden", "n_layers", "time_dim", "sample_steps"))   # types, finite, counts
         if self.condition not in CONDITIONS: raise ValueError(f"condition must be one of {CONDITIONS}, got {self.condition!r}")
         if not 0 <= self.q <= 1: raise ValueError(f"q must be in [0, 1], got {self.q!r}")
         if not self.clip >= 0: raise ValueError(f"clip must be >= 0, got {self.clip!r}")
         if not 0 <= self.ema < 1: raise ValueError(f"ema must be in [0, 1), got {self.ema!r}")
-        if self.batch_size < 1 or self.sample_steps < 1: raise ValueError("batch_size and sample_steps must be >= 1")
+        if not 0 <= self.min_lr <= 1: raise ValueError(f"min_lr must be in [0, 1] (a fraction of lr), got {self.min_lr!r}")
+        if not self.lr > 0 or not self.grad_clip > 0: raise ValueError(f"lr and grad_clip must be > 0, got {self.lr!r} and {self.grad_clip!r}")
+        for name in ("weight_decay", "warmup"):
+            if getattr(self, name) < 0: raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.time_dim % 2: raise ValueError(f"time_dim must be even (sine and cosine halves), got {self.time_dim}")
 
 def paper_actor_config(**kw) -> ActorConfig:
     "The paper's actor schedule: 4,000 updates at batch 2048 (from the SFT checkpoint), a wider MLP."
@@ -132,6 +138,9 @@ class ActorData:
             if a is not None and not np.isfinite(np.asarray(a, np.float64)).all(): raise ValueError(f"{name} contains NaN or inf")
         if w is not None and (np.asarray(w) < 0).any():
             raise ValueError(f"w has a negative weight at row {int(np.flatnonzero(np.asarray(w) < 0)[0])}")
+        if human is not None and not np.isin(np.asarray(human, np.float64), [0, 1]).all():
+            r = int(np.flatnonzero(~np.isin(np.asarray(human, np.float64), [0, 1]))[0])
+            raise ValueError(f"human must be boolean (0/1), got {np.asarray(human)[r]} at row {r}")
         if np.asarray(actions).ndim != 3: raise ValueError(f"actions must be (N, chunk, action_dim), got shape {np.shape(actions)}")
         t = lambda a, dt=torch.float32: torch.as_tensor(np.array(a), dtype=dt, device=device)
         self.obs, self.act = t(np.asarray(obs).reshape(n, -1)), t(actions)
@@ -166,9 +175,18 @@ def from_table(cls: ActorData,
                device="cpu") -> ActorData:
     "ActorData of every chunk-table row: observation at the chunk's first frame, its logged action chunk."
     if len(feats) != len(table): raise ValueError(f"features have {len(feats)} rows, the chunk table has {len(table)}")
-    obs = np.concatenate([feats.images.reshape(len(table), -1), feats.state], 1) if use_images else feats.state
+    n_img = int(np.prod(feats.images.shape[1:]))                  # 0 for features without cameras (cameras=[])
+    obs = np.concatenate([feats.images.reshape(len(table), n_img), feats.state], 1) if use_images else feats.state
     return cls(obs, feats.actions, feats.mask, human=table.human.to_numpy(), z=z,
                source=table.source.astype(str).to_numpy(), device=device)
+
+# %% ../nbs/09_actor.ipynb #5753e637
+@patch
+def fingerprint(self: ActorData) -> str:
+    "The data fingerprint of these samples: a hash of the observations, actions, masks and weight labels."
+    labels = [a for a in (self.z, self.w) if a is not None]
+    return array_fingerprint(self.obs, self.act, self.mask, self.human, self.source, np.array(self.sources), *labels,
+                             np.array([self.z is not None, self.w is not None]))
 
 # %% ../nbs/09_actor.ipynb #c53dcf2c
 class Actor(nn.Module):
@@ -286,6 +304,8 @@ def train_actor(data: ActorData,  # training samples (`ActorData.from_table`)
                 ) -> tuple[Actor, pd.DataFrame]:
     "Train the compact actor under `cfg.condition`; returns (actor, per-step log)."
     cfg = cfg or ActorConfig()
+    if not isinstance(cfg, ActorConfig): raise ValueError(f"cfg must be an ActorConfig, got {type(cfg).__name__}")
+    if not isinstance(data, ActorData): raise ValueError(f"data must be an ActorData (ActorData.from_table), got {type(data).__name__}")
     device, rank, world = device_rank(device)
     actor_weights(cfg, data.batch(torch.arange(min(data.n, 2))))                       # fail early on a missing z
     actor = Actor(cfg, data, stats).to(device)
@@ -300,10 +320,14 @@ def train_actor(data: ActorData,  # training samples (`ActorData.from_table`)
         return actor_update(actor, opt, sched, cfg, b, noise.to(device), t.to(device), data.sources, rank, world)
     def distribute():
         actor.net = wrap_ddp(actor.net, device)
+    key = None
+    if ckpt_dir:                                         # what the run reads: samples, labels, normaliser samples, init
+        init_w = [v for _, v in sorted(init.state_dict().items())] if init is not None else []
+        key = array_fingerprint(data.fingerprint(), stats.fingerprint() if stats is not None else "", *init_w)
     history = train_loop(update, cfg, {"model": actor, "opt": opt, "sched": sched}, gen,
                          path=Path(ckpt_dir) / "actor.pt" if ckpt_dir else None, stop_at=stop_at, progress=progress,
                          comment=lambda log: f"loss {log['loss']:.4f} ess {log['ess']:.0f}",
-                         wrap=distribute if world > 1 else None)
+                         wrap=distribute if world > 1 else None, data=key)
     actor.net = unwrap(actor.net)
     return actor, pd.DataFrame(history)
 
@@ -357,6 +381,14 @@ def frame_labels(table: pd.DataFrame,  # chunk table of one dataset
         lab["human"] = flag.reindex(lab["index"]).to_numpy() | (lab.source.to_numpy() == "demo")
     return lab
 
+# %% ../nbs/09_actor.ipynb #c9ee7655
+def dataset_identity(dataset) -> str:
+    "A `LeRobotDataset`'s identity: its content fingerprint (local folder) or repo id and revision, and the frames it loads."
+    root = getattr(dataset, "root", None)
+    if root is not None and (Path(root) / "meta" / "info.json").is_file(): ident = f"data {data_fingerprint(root)}"
+    else: ident = f"{type(dataset).__name__} {getattr(dataset, 'repo_id', None)}@{getattr(dataset, 'revision', None)}"
+    return f"{ident} delta {getattr(dataset, 'delta_timestamps', None)!r} episodes {getattr(dataset, 'episodes', None)!r}"
+
 # %% ../nbs/09_actor.ipynb #492a3875
 class PolicyBatches:
     "Collated `LeRobotDataset` items of sampled frames plus their weight labels."
@@ -375,6 +407,11 @@ class PolicyBatches:
         self.source, self.sources = cat.codes.astype(np.int64), [str(s) for s in cat.categories]
 
     def __len__(self): return len(self.lab)
+
+    def fingerprint(self) -> str:
+        "The data fingerprint of these batches: the weight labels and the dataset's identity (`dataset_identity`)."
+        return array_fingerprint(np.array(sorted(self.lab.columns)), *(self.lab[c] for c in sorted(self.lab.columns)),
+                                 np.array([dataset_identity(self.ds)]))
 
     def labels(self, rows: np.ndarray) -> dict:
         "The weight labels of label rows `rows` (no dataset item is loaded)."
@@ -430,7 +467,8 @@ def train_policy(policy,  # a LeRobot PI05Policy / SmolVLAPolicy (e.g. `load_pol
         part = share(len(rows), rank, world)
         return _policy_update(policy, model, opt, sched, cfg, batches, preprocess, rows, part, seed + rank, world)
     history = train_loop(update, cfg, {"model": policy, "opt": opt, "sched": sched}, gen,
-                         path=Path(ckpt_dir) / "policy.pt" if ckpt_dir else None, stop_at=stop_at, progress=progress)
+                         path=Path(ckpt_dir) / "policy.pt" if ckpt_dir else None, stop_at=stop_at, progress=progress,
+                         data=batches.fingerprint() if ckpt_dir else None)
     return pd.DataFrame(history)
 
 # %% ../nbs/09_actor.ipynb #7f36ce1d
