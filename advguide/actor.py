@@ -180,7 +180,7 @@ def from_table(cls: ActorData,
     return cls(obs, feats.actions, feats.mask, human=table.human.to_numpy(), z=z,
                source=table.source.astype(str).to_numpy(), device=device)
 
-# %% ../nbs/09_actor.ipynb #5753e637
+# %% ../nbs/09_actor.ipynb #e78c8fdd
 @patch
 def fingerprint(self: ActorData) -> str:
     "The data fingerprint of these samples: a hash of the observations, actions, masks and weight labels."
@@ -381,7 +381,7 @@ def frame_labels(table: pd.DataFrame,  # chunk table of one dataset
         lab["human"] = flag.reindex(lab["index"]).to_numpy() | (lab.source.to_numpy() == "demo")
     return lab
 
-# %% ../nbs/09_actor.ipynb #c9ee7655
+# %% ../nbs/09_actor.ipynb #429e4715
 def dataset_identity(dataset) -> str:
     "A `LeRobotDataset`'s identity: its content fingerprint (local folder) or repo id and revision, and the frames it loads."
     root = getattr(dataset, "root", None)
