@@ -8,6 +8,7 @@ import math
 import numbers
 from dataclasses import asdict, fields, is_dataclass
 from pathlib import Path
+import numpy as np
 import torch
 from fastprogress.fastprogress import progress_bar
 from .core import atomic_path, config_key, default_device, rank_device, rank_world
@@ -30,7 +31,7 @@ SCHEDULE_FIELDS = ("updates", "checkpoint_every", "batch_size")  # counts every 
 def _fits(value, kind: str) -> bool:
     "Does `value` fit the annotation name `kind` (int, float, bool, str, None)?"
     if kind == "None": return value is None
-    if kind == "bool": return isinstance(value, bool)
+    if kind == "bool": return isinstance(value, (bool, np.bool_))
     if kind == "str": return isinstance(value, str)
     if kind == "int": return isinstance(value, numbers.Integral) and not isinstance(value, bool)
     if kind == "float": return isinstance(value, numbers.Real) and not isinstance(value, bool)
@@ -41,7 +42,8 @@ def check_settings(cfg,  # a dataclass configuration (annotations as names: int,
                    ):
     "ValueError naming the first field of `cfg` that is not of its annotated type, a non-finite float, or a count below 1."
     for f in fields(cfg):
-        v, kinds = getattr(cfg, f.name), [k.strip() for k in str(f.type).split("|")]
+        kind = f.type.__name__ if isinstance(f.type, type) else str(f.type)     # a type, or its name (postponed annotations)
+        v, kinds = getattr(cfg, f.name), [k.strip() for k in kind.split("|")]
         if not any(_fits(v, k) for k in kinds):
             raise ValueError(f"{f.name} must be {' or '.join(kinds)}, got {v!r} ({type(v).__name__})")
         if isinstance(v, numbers.Real) and not isinstance(v, bool) and not math.isfinite(v):
@@ -167,6 +169,9 @@ def train_loop(update,  # update(step) -> the step's log (a dict): one training 
                ) -> list:
     "Run `update` from the checkpoint's step (or 0) to `cfg.updates` (or `stop_at`); returns the per-step logs."
     if is_dataclass(cfg): check_settings(cfg, [k for k in ("updates", "checkpoint_every") if hasattr(cfg, k)])
+    for k in ("updates", "checkpoint_every"):                                       # any other configuration object
+        v = getattr(cfg, k)
+        if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < 1: raise ValueError(f"{k} must be an integer >= 1, got {v!r}")
     if stop_at is not None and (isinstance(stop_at, bool) or not isinstance(stop_at, numbers.Integral) or stop_at < 0):
         raise ValueError(f"stop_at must be an integer >= 0 or None, got {stop_at!r}")
     ck = dict(cfg=cfg, parts=parts, gen=gen, per_rank=per_rank, drop=drop, data=data)
