@@ -15,9 +15,9 @@ from .core import atomic_dir
 from .data import SOURCES, load_chunks
 
 # %% auto #0
-__all__ = ['CAMERAS', 'SYNTH_EXTRA', 'EXAMPLE_CONFIG', 'SynthConfig', 'waypoints', 'simulate_episode', 'render', 'cameras',
-           'features', 'write_lerobot', 'simulate', 'make_synth', 'load_synth', 'write_example', 'write_frames',
-           'make_synth_frames']
+__all__ = ['CAMERAS', 'VIDEO_CODECS', 'SYNTH_EXTRA', 'EXAMPLE_CONFIG', 'SynthConfig', 'waypoints', 'simulate_episode', 'render',
+           'cameras', 'features', 'write_lerobot', 'simulate', 'make_synth', 'load_synth', 'write_example',
+           'write_frames', 'make_synth_frames']
 
 # %% ../nbs/01_synth.ipynb #426012b0
 @dataclass
@@ -140,12 +140,13 @@ def cameras(ep: dict, size: int = 16) -> dict:
             "right_wrist": render(*args, center=ep["pos"], span=0.25)}
 
 # %% ../nbs/01_synth.ipynb #3f8016fe
-def features(cfg: SynthConfig) -> dict:
-    "The lerobot feature spec of a synthetic dataset."
-    s = cfg.image_size
+def features(cfg: SynthConfig, video: bool = False) -> dict:
+    "The lerobot feature spec of a synthetic dataset (cameras as `video` features, or images in the parquet)."
+    s, kind = cfg.image_size, "video" if video else "image"
     f = {"observation.state": {"dtype": "float32", "shape": (3,), "names": ["x", "y", "gripper"]},
          "action": {"dtype": "float32", "shape": (3,), "names": ["vx", "vy", "gripper"]}}
-    f.update({f"observation.images.{c}": {"dtype": "image", "shape": (s, s, 3), "names": ["height", "width", "channels"]} for c in CAMERAS})
+    f.update({f"observation.images.{c}": {"dtype": kind, "shape": (s, s, 3), "names": ["height", "width", "channels"]}
+              for c in CAMERAS})
     scalar = lambda d: {"dtype": d, "shape": (1,), "names": None}
     f.update(source=scalar("int64"), intervention=scalar("bool"), success=scalar("bool"), subtask=scalar("int64"),
              stalled=scalar("bool"), progress=scalar("float32"))
@@ -165,11 +166,27 @@ def _frames(ep: dict, cfg: SynthConfig):
                "progress": np.array([ep["progress"][i]], np.float32), "task": cfg.task}
 
 # %% ../nbs/01_synth.ipynb #c8a84626
-def write_lerobot(root: str | Path, episodes: list[dict], cfg: SynthConfig, repo_id: str = "advguide/synth") -> Path:
+VIDEO_CODECS = {"h264": "h264", "libx264": "h264", "av1": "libsvtav1", "libsvtav1": "libsvtav1"}  # name -> lerobot vcodec
+
+def _video_encoder(video: str | None, size: int):
+    "lerobot's RGB encoder config for `video` (None: images in the parquet)."
+    if video is None: return None
+    if video not in VIDEO_CODECS: raise ValueError(f"video must be None or one of {sorted(VIDEO_CODECS)}, got {video!r}")
+    codec = VIDEO_CODECS[video]
+    if codec == "libsvtav1" and size < 32: raise ValueError(f"video={video!r}: SVT-AV1 needs image_size >= 32, got {size}")
+    from lerobot.configs.video import RGBEncoderConfig
+    return RGBEncoderConfig(vcodec=codec)
+
+def write_lerobot(root: str | Path, episodes: list[dict], cfg: SynthConfig, repo_id: str = "advguide/synth",
+                  video: str | None = None,  # None: images in the parquet; "h264" or "av1": MP4 videos (lerobot's writer)
+                  ) -> Path:
     "Write simulated `episodes` as a LeRobot v3.0 dataset at `root`, atomically."
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    enc = _video_encoder(video, cfg.image_size)
+    kw = dict(rgb_encoder=enc) if enc is not None else {}
     with atomic_dir(root) as tmp:
-        ds = LeRobotDataset.create(repo_id, fps=cfg.fps, features=features(cfg), root=tmp, use_videos=False, image_writer_threads=2)
+        ds = LeRobotDataset.create(repo_id, fps=cfg.fps, features=features(cfg, video=enc is not None), root=tmp,
+                                   use_videos=enc is not None, image_writer_threads=2, **kw)
         for ep in episodes:
             for fr in _frames(ep, cfg): ds.add_frame(fr)
             ds.save_episode()
@@ -184,10 +201,12 @@ def simulate(cfg: SynthConfig) -> list[dict]:
     seeds = np.random.SeedSequence(cfg.seed).spawn(len(kinds))
     return [simulate_episode(cfg, k, np.random.default_rng(s)) for k, s in zip(kinds, seeds)]
 
-def make_synth(root: str | Path, cfg: SynthConfig | None = None) -> Path:
+def make_synth(root: str | Path, cfg: SynthConfig | None = None,
+               video: str | None = None,  # None: images in the parquet; "h264" or "av1": camera videos
+               ) -> Path:
     "Simulate and write a synthetic dataset at `root`; the same `cfg.seed` gives the same dataset."
     cfg = cfg or SynthConfig()
-    return write_lerobot(root, simulate(cfg), cfg)
+    return write_lerobot(root, simulate(cfg), cfg, video=video)
 
 # %% ../nbs/01_synth.ipynb #18311811
 SYNTH_EXTRA = {"stalled": "mean", "progress": "first"}
