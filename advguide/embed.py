@@ -4,7 +4,7 @@
 
 # %% ../nbs/02_embed.ipynb #c5c4108f
 from __future__ import annotations
-import hashlib, io, json
+import fcntl, hashlib, io, json, logging, os
 from dataclasses import dataclass
 from pathlib import Path
 import numpy as np
@@ -12,13 +12,14 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
-from .core import atomic_path, compute_device, precision_tag
-from .data import check_roots, frame_vectors
+from .core import atomic_path, compute_device, data_fingerprint, precision_tag
+from .data import DatasetError, check_roots, read_info, vector_keys
+from .video import decode_frames, index_rows
 
 # %% auto #0
-__all__ = ['LITE0_BLOCKS', 'PixelEncoder', 'EfficientNetLite0Encoder', 'SmolVLMEncoder', 'camera_keys', 'chunk_frames',
-           'ChunkFeatures', 'fingerprint', 'chunk_features', 'policy_fingerprint', 'PolicyEncoder', 'BlobEncoder',
-           'chunk_obs']
+__all__ = ['LITE0_BLOCKS', 'fingerprint', 'log', 'PixelEncoder', 'EfficientNetLite0Encoder', 'SmolVLMEncoder', 'camera_keys',
+           'chunk_frames', 'ChunkFeatures', 'clean_orphans', 'save_npy', 'chunk_features', 'policy_fingerprint',
+           'PolicyEncoder', 'BlobEncoder', 'chunk_obs']
 
 # %% ../nbs/02_embed.ipynb #daac2cc4
 class PixelEncoder:
@@ -127,12 +128,9 @@ def camera_keys(root) -> list[str]:
 def chunk_frames(root, index: np.ndarray, camera: str) -> np.ndarray:
     "uint8 images (N, H, W, 3) of `camera` at the dataset's global frame `index` rows."
     from PIL import Image
-    info = json.loads((Path(root) / "meta" / "info.json").read_text())
-    if camera not in info["features"]: raise ValueError(f"{root}: no camera {camera!r}; cameras are {camera_keys(root)}")
-    if info["features"][camera]["dtype"] == "video":
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
-        ds = LeRobotDataset("advguide/frames", root=root)
-        return np.stack([(ds[int(i)][camera].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8) for i in index])
+    info = read_info(root)
+    if camera not in camera_keys(root): raise DatasetError(f"{root}: no camera {camera!r}; cameras are {camera_keys(root)}")
+    if info["features"][camera]["dtype"] == "video": return decode_frames(root, index, camera)[0]
     want, out = np.asarray(index), {}
     for f in sorted((Path(root) / "data").glob("**/*.parquet")):        # one row group in memory at a time
         pf = pq.ParquetFile(f)
@@ -143,7 +141,7 @@ def chunk_frames(root, index: np.ndarray, camera: str) -> np.ndarray:
             cells = pf.read_row_group(g, columns=[camera]).column(camera).take(hit).to_pylist()
             out.update({int(rows[h]): np.asarray(Image.open(io.BytesIO(c["bytes"])).convert("RGB")) for h, c in zip(hit, cells)})
     missing = [int(i) for i in want if int(i) not in out]
-    if missing: raise ValueError(f"{root}: frame index {missing[0]} not found in data/")
+    if missing: raise DatasetError(f"{root}: frame index {missing[0]} not found in data/")
     return np.stack([out[int(i)] for i in want])
 
 # %% ../nbs/02_embed.ipynb #551becbb
@@ -159,54 +157,139 @@ class ChunkFeatures:
     def __len__(self): return len(self.state)
 
 # %% ../nbs/02_embed.ipynb #1a693687
-def fingerprint(root) -> str:
-    "A content hash of a dataset's metadata (info.json and the episode tables)."
-    h = hashlib.sha256((Path(root) / "meta" / "info.json").read_bytes())
-    for f in sorted((Path(root) / "meta" / "episodes").glob("**/*.parquet")): h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+fingerprint = data_fingerprint  # the dataset fingerprint of the embedding cache (was a hash of the metadata only)
+log = logging.getLogger("advguide.embed")
 
-def _cached(path: Path | None, make):
-    "np.load(path) if cached, else make() saved atomically to path."
-    if path is not None and path.is_file(): return np.load(path)
+def clean_orphans(cache_dir) -> int:
+    "Remove the temporary files (`.<name>.<random>.npy`) of killed cache writers, whose lock is gone; return how many."
+    n = 0
+    for p in Path(cache_dir).glob(".*.npy") if cache_dir is not None and Path(cache_dir).is_dir() else []:
+        try:
+            with open(p, "rb") as f: fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)    # a live writer holds its lock
+        except (BlockingIOError, FileNotFoundError): continue
+        p.unlink(missing_ok=True)
+        n += 1
+    if n: log.info("removed %d orphaned temporary file(s) of a killed write in %s", n, cache_dir)
+    return n
+
+def save_npy(path: Path, arr: np.ndarray):
+    "np.save `arr` to `path` atomically, holding a lock on the temporary file while it is written."
+    f = None
+    try:
+        with atomic_path(path) as tmp:
+            f = open(tmp, "wb")
+            fcntl.flock(f, fcntl.LOCK_EX)
+            np.save(f, arr)
+            f.flush()
+            os.fsync(f.fileno())
+    finally:
+        if f is not None: f.close()
+
+# %% ../nbs/02_embed.ipynb #2df404d9
+def _load_npy(path: Path, shape: tuple):
+    "The cached float32 array at `path` if it loads with `shape`, else None (logged: it is rebuilt)."
+    if not path.is_file(): return None
+    try:
+        arr = np.load(path)
+        if arr.shape == shape and arr.dtype == np.float32: return arr
+        why = f"shape {arr.shape} {arr.dtype}, expected {shape} float32"
+    except (ValueError, OSError, EOFError) as e: why = f"{type(e).__name__}: {e}"
+    log.warning("embedding cache %s is unreadable (%s); rebuilding it", path, why)
+    return None
+
+def _cached(path: Path | None, make, shape: tuple):
+    "The array at `path` if cached and sound, else make() saved atomically to path."
+    arr = _load_npy(path, shape) if path is not None else None
+    if arr is not None: return arr
     arr = make()
-    if path is not None:
-        with atomic_path(path) as tmp: np.save(tmp, arr)
+    if path is not None: save_npy(path, arr)
     return arr
 
 # %% ../nbs/02_embed.ipynb #f4bded92
 def _state_actions(root, table: pd.DataFrame, chunk_len: int, state_key: str, action_key: str):
-    "State at each chunk start, and the action chunk (padded with the last action) with its mask."
+    "State at each chunk start, and the action chunk (padded with the last action) with its mask; rows by `index` value."
     files = sorted((Path(root) / "data").glob("**/*.parquet"))
-    t = pa.concat_tables([pq.read_table(f, columns=[state_key, action_key]) for f in files])
-    st = np.stack(t.column(state_key).to_numpy(zero_copy_only=False)).astype(np.float32)
-    ac = np.stack(t.column(action_key).to_numpy(zero_copy_only=False)).astype(np.float32)
-    start, n = table["index"].to_numpy(), table.n_frames.to_numpy()
+    t = pa.concat_tables([pq.read_table(f, columns=["index", state_key, action_key]) for f in files])
+    vec = lambda k: t.column(k).combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(len(t), -1).astype(np.float32)
+    st, ac, col = vec(state_key), vec(action_key), t.column("index").to_numpy()
+    start, n = table["index"].to_numpy(np.int64), table.n_frames.to_numpy()
+    first = index_rows(col, start, root)
     steps = np.arange(chunk_len)[None, :]
     mask = steps < n[:, None]
-    rows = start[:, None] + np.minimum(steps, n[:, None] - 1)
-    return st[start], ac[rows], mask
+    off = np.minimum(steps, n[:, None] - 1)
+    rows = first[:, None] + off
+    if rows.size and (rows.max() >= len(col) or np.any(col[np.minimum(rows, len(col) - 1)] != start[:, None] + off)):
+        raise DatasetError(f"{root}: the frames of a chunk are not consecutive rows with consecutive 'index' values; "
+                           "rebuild the chunk table with load_chunks from this dataset")
+    return st[first], ac[rows], mask
+
+# %% ../nbs/02_embed.ipynb #3f5f6280
+def _check_table(roots: list, table: pd.DataFrame) -> list:
+    "The table must come from `roots` (its attrs), unchanged since (its datasets' fingerprints, where recorded)."
+    have = table.attrs.get("roots")
+    same = lambda a, b: [str(Path(r).resolve()) for r in a] == [str(Path(r).resolve()) for r in b]
+    if have is not None and not same(have, roots):
+        raise DatasetError(f"roots {list(map(str, roots))} are not the chunk table's datasets {list(map(str, have))} (same "
+                           "order); pass chunk_features the roots given to load_chunks")
+    d = table["dataset"].to_numpy() if "dataset" in table else np.zeros(len(table), int)
+    if len(d) and (d.max() >= len(roots) or np.any(np.diff(d) < 0)):
+        raise DatasetError(f"the chunk table's 'dataset' column does not fit {len(roots)} root(s) in order; "
+                           "pass the roots given to load_chunks")
+    fps = [None] * len(roots)
+    for i, (root, rec) in enumerate(zip(roots, table.attrs.get("datasets") or [])):
+        if not isinstance(rec, dict) or "fingerprint" not in rec: continue
+        fps[i] = data_fingerprint(root)
+        if fps[i] != rec["fingerprint"]:
+            raise DatasetError(f"{root}: changed since the chunk table was built (fingerprint {rec['fingerprint']}, now "
+                               f"{fps[i]}); rebuild the table with load_chunks")
+    return fps
+
+# %% ../nbs/02_embed.ipynb #7b4a5ded
+def _features_of(root, table, encoder, cameras, C, cache_dir, fp, state_key, action_key, display):
+    "ChunkFeatures of the rows of one dataset."
+    from fastprogress.fastprogress import progress_bar
+    sk, ak = vector_keys(read_info(root), state_key, action_key, root)
+    cams = camera_keys(root) if cameras is None else list(cameras)
+    bad = [c for c in cams if c not in camera_keys(root)]
+    if bad: raise DatasetError(f"{root}: no camera {bad[0]!r} (cameras=); cameras are {camera_keys(root)}")
+    idx = table["index"].to_numpy(np.int64)
+    key = None
+    if cache_dir is not None and cams:
+        key = f"{fp or data_fingerprint(root)}-{hashlib.sha256(idx.tobytes()).hexdigest()[:12]}-{encoder.name}"
+    embs = []
+    for cam in progress_bar(cams, display=display):
+        path = Path(cache_dir) / f"{key}-{cam}.npy" if key is not None else None
+        make = lambda: encoder.encode(chunk_frames(root, idx, cam)).astype(np.float32)
+        embs.append(_cached(path, make, (len(idx), encoder.dim)))
+    st, ac, mask = _state_actions(root, table, C, sk, ak)
+    images = np.stack(embs, 1) if embs else np.zeros((len(idx), 0, encoder.dim), np.float32)
+    return ChunkFeatures(images, st, ac, mask, cams)
 
 # %% ../nbs/02_embed.ipynb #68d0d2b5
-def chunk_features(root,  # the LeRobot dataset the table was built from (one dataset)
+def chunk_features(root,  # the dataset(s) the table was built from: one root, or the list given to load_chunks
                    table: pd.DataFrame,  # its chunk table (`advguide.data.load_chunks`)
                    encoder=None,  # an encoder with .name, .dim, .encode(images); default PixelEncoder(8)
-                   cameras: list[str] | None = None,  # camera features to encode (default: all)
+                   cameras: list[str] | None = None,  # camera features to encode (None: all; []: none)
                    cache_dir=None,  # folder for cached embeddings (None: no cache)
-                   state_key: str = "observation.state", action_key: str = "action",
+                   state_key: str | None = None,  # None: `observation.state`, else the only state vector (`vector_keys`)
+                   action_key: str | None = None,  # None: `action`, else the only action vector
                   ) -> ChunkFeatures:
     "Per-chunk camera embeddings (cached), state and action chunks, aligned with `table`."
-    from fastprogress.fastprogress import progress_bar
     encoder = encoder or PixelEncoder(8)
-    cams = cameras or camera_keys(root)
+    roots = list(root) if isinstance(root, (list, tuple)) else [root]
+    if not roots: raise ValueError("root: no dataset given")
+    fps = _check_table(roots, table)
+    if cache_dir is not None: clean_orphans(cache_dir)
     C = int(table.attrs.get("chunk_len", table.n_frames.max()))
-    idx = table["index"].to_numpy()
-    key = f"{fingerprint(root)}-{hashlib.sha256(idx.tobytes()).hexdigest()[:12]}-{encoder.name}" if cache_dir else None
-    embs = []
-    for cam in progress_bar(cams, display=len(idx) > 5000):
-        path = Path(cache_dir) / f"{key}-{cam}.npy" if cache_dir else None
-        embs.append(_cached(path, lambda: encoder.encode(chunk_frames(root, idx, cam)).astype(np.float32)))
-    st, ac, mask = _state_actions(root, table, C, state_key, action_key)
-    feats = ChunkFeatures(np.stack(embs, 1), st, ac, mask, cams)
+    d = table["dataset"].to_numpy() if "dataset" in table else np.zeros(len(table), int)
+    parts = [_features_of(r, table[d == i], encoder, cameras, C, cache_dir, fps[i], state_key, action_key, len(table) > 5000)
+             for i, r in enumerate(roots)]
+    if len({tuple(p.cameras) for p in parts}) > 1:
+        raise DatasetError(f"the datasets have different cameras {[p.cameras for p in parts]}; name shared ones with cameras=")
+    if len({(p.state.shape[1], p.actions.shape[2]) for p in parts}) > 1:
+        raise DatasetError(f"the datasets have different state/action sizes {[(p.state.shape[1], p.actions.shape[2]) for p in parts]}")
+    cat = lambda k: np.concatenate([getattr(p, k) for p in parts])
+    feats = ChunkFeatures(cat("images"), cat("state"), cat("actions"), cat("mask"), parts[0].cameras)
     if not np.isfinite(feats.images).all(): raise ValueError("camera embeddings contain NaN or inf")
     return feats
 
@@ -291,12 +374,13 @@ def chunk_obs(roots: list,  # the datasets of `table`, in its order
              ) -> ChunkFeatures:
     "ChunkFeatures of a multi-dataset chunk table, with the state extended by the `extra` frame columns."
     check_roots(roots, table)
-    parts = []
-    for d, root in enumerate(roots):
-        sub = table[table.dataset == d]
-        f = chunk_features(root, sub, encoder)
-        vec = frame_vectors(root, list(extra)) if extra else {}
-        state = np.concatenate([f.state, *(vec[c][sub["index"].to_numpy()] for c in extra)], 1).astype(np.float32)
-        parts.append(ChunkFeatures(f.images, state, f.actions, f.mask, f.cameras))
-    cat = lambda k: np.concatenate([getattr(p, k) for p in parts])
-    return ChunkFeatures(cat("images"), cat("state"), cat("actions"), cat("mask"), parts[0].cameras)
+    f = chunk_features(roots, table, encoder)
+    if not extra: return f
+    d, parts = table["dataset"].to_numpy(), []
+    for i, root in enumerate(roots):
+        files = sorted((Path(root) / "data").glob("**/*.parquet"))
+        t = pa.concat_tables([pq.read_table(p, columns=["index", *extra]) for p in files])
+        rows = index_rows(t.column("index").to_numpy(), table["index"].to_numpy()[d == i], root)
+        vec = lambda c: t.column(c).combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(len(t), -1)[rows]
+        parts.append(np.concatenate([f.state[d == i], *(vec(c) for c in extra)], 1).astype(np.float32))
+    return ChunkFeatures(f.images, np.concatenate(parts), f.actions, f.mask, f.cameras)

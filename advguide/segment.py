@@ -9,9 +9,13 @@ from dataclasses import dataclass, asdict
 from pathlib import Path
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 from fastcore.basics import patch
 from .core import atomic_path, default_device
-from .data import check_roots
+from .data import check_roots, read_info, vector_keys
+from .embed import camera_keys, chunk_frames
+from .video import drop_missing_videos, index_rows, video_cameras
 
 # %% auto #0
 __all__ = ['SEGMENT_COLUMNS', 'SCHEMA', 'log', 'VLM_COLUMNS', 'Segment', 'label_status', 'segments_frame', 'segments_from_stages',
@@ -304,19 +308,34 @@ def _complete(self: LocalVLMSegmenter, messages: list[dict]) -> str:
     return self._proc.batch_decode(out[:, inputs["input_ids"].shape[1]:], skip_special_tokens=True)[0]
 
 # %% ../nbs/05_segment.ipynb #e96eb929
-def episode_inputs(root, table: pd.DataFrame, cameras: list[str] | None = None, n_frames: int = 6) -> list[EpisodeInput]:
+def episode_inputs(root,  # the dataset of `table` (one)
+                   table: pd.DataFrame,  # its chunk table, or the rows of one dataset of a multi-dataset table
+                   cameras: list[str] | None = None,  # cameras to show (None: all; []: none)
+                   n_frames: int = 6,  # frames per camera and episode
+                   state_key: str | None = None,  # the state feature (None: `vector_keys`'s choice)
+                   skip_missing: bool = False,  # leave out episodes whose videos are missing (counted in `log`)
+                   log=print,
+                   ) -> list[EpisodeInput]:
     "One `EpisodeInput` per episode of `table` (a single dataset), with `n_frames` frames per camera."
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    ds = LeRobotDataset("advguide/segment", root=root)
-    cams = cameras or list(ds.meta.camera_keys)
-    out = []
-    for e, g in table.groupby("episode"):
-        pick = g.iloc[np.unique(np.linspace(0, len(g) - 1, min(n_frames, len(g))).round().astype(int))]
-        items = [(int(r.t), ds[int(r["index"])]) for _, r in pick.iterrows()]
-        frames = {c.split(".")[-1]: [(t, (it[c].permute(1, 2, 0).numpy() * 255).astype(np.uint8)) for t, it in items] for c in cams}
-        st = np.stack([it["observation.state"].numpy() for _, it in items])
-        summary = "; ".join(f"t={t}s: " + ", ".join(f"{v:.2f}" for v in s) for (t, _), s in zip(items, st))
+    cams = camera_keys(root) if cameras is None else list(cameras)
+    sk = vector_keys(read_info(root), state_key, None, root)[0]
+    vids = [c for c in cams if c in video_cameras(read_info(root))]
+    if skip_missing and vids: table = drop_missing_videos([root], table.assign(dataset=0), vids, log)
+    picks = [(e, g, g.iloc[np.unique(np.linspace(0, len(g) - 1, min(n_frames, len(g))).round().astype(int))])
+             for e, g in table.groupby("episode")]
+    idx = np.concatenate([p["index"].to_numpy(np.int64) for _, _, p in picks]) if picks else np.zeros(0, np.int64)
+    ims = {c: chunk_frames(root, idx, c) for c in cams}
+    files = sorted((Path(root) / "data").glob("**/*.parquet"))
+    t = pa.concat_tables([pq.read_table(f, columns=["index", sk]) for f in files])
+    st = t.column(sk).combine_chunks().flatten().to_numpy(zero_copy_only=False).reshape(len(t), -1)
+    st = st[index_rows(t.column("index").to_numpy(), idx, root)]
+    out, k = [], 0
+    for e, g, pick in picks:
+        ts, sl = pick.t.to_numpy(int), slice(k, k + len(pick))
+        frames = {c.split(".")[-1]: list(zip(map(int, ts), ims[c][sl])) for c in cams}
+        summary = "; ".join(f"t={t}s: " + ", ".join(f"{v:.2f}" for v in s) for t, s in zip(ts, st[sl]))
         out.append(EpisodeInput(int(e), len(g), bool(g.success.iloc[0]), frames, summary))
+        k += len(pick)
     return out
 
 # %% ../nbs/05_segment.ipynb #76b55cf4
