@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import torch
 from .core import atomic_path, compute_device, data_fingerprint, precision_tag
 from .data import DatasetError, check_roots, read_info, vector_keys
-from .video import decode_frames, index_rows
+from .video import check_videos, decode_frames, index_rows, video_cameras
 
 # %% auto #0
 __all__ = ['LITE0_BLOCKS', 'fingerprint', 'log', 'PixelEncoder', 'EfficientNetLite0Encoder', 'SmolVLMEncoder', 'camera_keys',
@@ -185,7 +185,7 @@ def save_npy(path: Path, arr: np.ndarray):
     finally:
         if f is not None: f.close()
 
-# %% ../nbs/02_embed.ipynb #2df404d9
+# %% ../nbs/02_embed.ipynb #f73089f8
 def _load_npy(path: Path, shape: tuple):
     "The cached float32 array at `path` if it loads with `shape`, else None (logged: it is rebuilt)."
     if not path.is_file(): return None
@@ -223,7 +223,7 @@ def _state_actions(root, table: pd.DataFrame, chunk_len: int, state_key: str, ac
                            "rebuild the chunk table with load_chunks from this dataset")
     return st[first], ac[rows], mask
 
-# %% ../nbs/02_embed.ipynb #3f5f6280
+# %% ../nbs/02_embed.ipynb #b8ec3776
 def _check_table(roots: list, table: pd.DataFrame) -> list:
     "The table must come from `roots` (its attrs), unchanged since (its datasets' fingerprints, where recorded)."
     have = table.attrs.get("roots")
@@ -244,7 +244,7 @@ def _check_table(roots: list, table: pd.DataFrame) -> list:
                                f"{fps[i]}); rebuild the table with load_chunks")
     return fps
 
-# %% ../nbs/02_embed.ipynb #7b4a5ded
+# %% ../nbs/02_embed.ipynb #91ef9639
 def _features_of(root, table, encoder, cameras, C, cache_dir, fp, state_key, action_key, display):
     "ChunkFeatures of the rows of one dataset."
     from fastprogress.fastprogress import progress_bar
@@ -253,6 +253,8 @@ def _features_of(root, table, encoder, cameras, C, cache_dir, fp, state_key, act
     bad = [c for c in cams if c not in camera_keys(root)]
     if bad: raise DatasetError(f"{root}: no camera {bad[0]!r} (cameras=); cameras are {camera_keys(root)}")
     idx = table["index"].to_numpy(np.int64)
+    vids = [c for c in cams if c in video_cameras(read_info(root))]
+    if vids and len(idx): check_videos(root, vids, np.unique(table["src_episode" if "src_episode" in table else "episode"]))
     key = None
     if cache_dir is not None and cams:
         key = f"{fp or data_fingerprint(root)}-{hashlib.sha256(idx.tobytes()).hexdigest()[:12]}-{encoder.name}"
