@@ -185,7 +185,7 @@ def save_npy(path: Path, arr: np.ndarray):
     finally:
         if f is not None: f.close()
 
-# %% ../nbs/02_embed.ipynb #f73089f8
+# %% ../nbs/02_embed.ipynb #900bae48
 def _load_npy(path: Path, shape: tuple):
     "The cached float32 array at `path` if it loads with `shape`, else None (logged: it is rebuilt)."
     if not path.is_file(): return None
@@ -223,7 +223,7 @@ def _state_actions(root, table: pd.DataFrame, chunk_len: int, state_key: str, ac
                            "rebuild the chunk table with load_chunks from this dataset")
     return st[first], ac[rows], mask
 
-# %% ../nbs/02_embed.ipynb #b8ec3776
+# %% ../nbs/02_embed.ipynb #15372a04
 def _check_table(roots: list, table: pd.DataFrame) -> list:
     "The table must come from `roots` (its attrs), unchanged since (its datasets' fingerprints, where recorded)."
     have = table.attrs.get("roots")
@@ -244,7 +244,7 @@ def _check_table(roots: list, table: pd.DataFrame) -> list:
                                f"{fps[i]}); rebuild the table with load_chunks")
     return fps
 
-# %% ../nbs/02_embed.ipynb #91ef9639
+# %% ../nbs/02_embed.ipynb #b3f63c87
 def _features_of(root, table, encoder, cameras, C, cache_dir, fp, state_key, action_key, display):
     "ChunkFeatures of the rows of one dataset."
     from fastprogress.fastprogress import progress_bar
@@ -259,7 +259,7 @@ def _features_of(root, table, encoder, cameras, C, cache_dir, fp, state_key, act
     if cache_dir is not None and cams:
         key = f"{fp or data_fingerprint(root)}-{hashlib.sha256(idx.tobytes()).hexdigest()[:12]}-{encoder.name}"
     embs = []
-    for cam in progress_bar(cams, display=display):
+    for cam in progress_bar(cams) if display else cams:
         path = Path(cache_dir) / f"{key}-{cam}.npy" if key is not None else None
         make = lambda: encoder.encode(chunk_frames(root, idx, cam)).astype(np.float32)
         embs.append(_cached(path, make, (len(idx), encoder.dim)))
