@@ -1,5 +1,6 @@
 """Encoders behind one interface, including the SmolVLM vision tower on a tiny random checkpoint (no hub)."""
 import numpy as np
+from pathlib import Path
 import pytest
 import torch
 from advguide.embed import SmolVLMEncoder, PixelEncoder, chunk_features
@@ -39,3 +40,53 @@ def test_chunk_frames_match_lerobot_decoding():
     for g, i in zip(got, idx):
         ref = (ds[int(i)]["observation.images.left_wrist"].permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
         np.testing.assert_array_equal(g, ref)
+
+
+def _copy_example(tmp_path):
+    import shutil
+    from advguide.data import example_root
+    return Path(shutil.copytree(example_root(), tmp_path / "ds"))
+
+
+def test_cache_follows_the_data_not_the_metadata(tmp_path):
+    "Overwrite an image column of a data parquet: the cached embeddings are recomputed, not returned stale."
+    import pyarrow.parquet as pq
+    from advguide.synth import load_synth
+    root = _copy_example(tmp_path)
+    tab = load_synth(root)
+    cache = tmp_path / "cache"
+    before = chunk_features(root, tab, PixelEncoder(4), cache_dir=cache)
+    f = next((root / "data").rglob("*.parquet"))
+    t = pq.read_table(f)
+    base, wrist = "observation.images.base", "observation.images.right_wrist"
+    pq.write_table(t.set_column(t.schema.get_field_index(base), base, t.column(wrist)), f)   # same metadata, other images
+    after = chunk_features(root, tab, PixelEncoder(4), cache_dir=cache)
+    assert not np.array_equal(after.images[:, 0], before.images[:, 0])
+    np.testing.assert_array_equal(after.images, chunk_features(root, tab, PixelEncoder(4)).images)
+    np.testing.assert_array_equal(after.images[:, 0], before.images[:, 2])
+    assert len(list(cache.glob("*.npy"))) == 6                     # another key: the first entries are not overwritten
+
+
+def test_community_key_names_and_no_cameras(tmp_path):
+    "state/actions picked when they are the only fit; cameras=[] gives zero camera features and a critic still trains."
+    import json
+    import pyarrow.parquet as pq
+    from advguide.critic import CriticConfig, train_critic
+    from advguide.data import example_root
+    from advguide.synth import load_synth
+    root = _copy_example(tmp_path)
+    f = next((root / "data").rglob("*.parquet"))
+    t = pq.read_table(f)
+    pq.write_table(t.rename_columns([{"observation.state": "state", "action": "actions"}.get(c, c) for c in t.column_names]), f)
+    p = root / "meta" / "info.json"
+    info = json.loads(p.read_text())
+    info["features"] = {{"observation.state": "state", "action": "actions"}.get(k, k): v for k, v in info["features"].items()}
+    p.write_text(json.dumps(info))
+    tab = load_synth(root)
+    got = chunk_features(root, tab, cameras=[])
+    ref = chunk_features(example_root(), load_synth(example_root()), cameras=[])
+    assert got.images.shape == (len(tab), 0, 192) and got.cameras == []
+    np.testing.assert_array_equal(got.state, ref.state)
+    np.testing.assert_array_equal(got.actions, ref.actions)
+    critic, _ = train_critic(tab, got, CriticConfig("mc", updates=3, batch_size=16), device="cpu", progress=False)
+    assert critic is not None
