@@ -49,6 +49,8 @@ def test_frames_equal_lerobot_decode(videos, codec):
         got, kept = decode_frames(root, idx, cam, batch=4)
         assert kept.all() and got.dtype == np.uint8
         np.testing.assert_array_equal(got, lerobot_frames(root, idx, cam))
+    np.testing.assert_array_equal(decode_frames(root, idx, CAMS[0], backend="pyav")[0],
+                                  decode_frames(root, idx, CAMS[0])[0])          # the PyAV fallback: the same frames
     allf, _ = decode_frames(root, np.arange(n), CAMS[0])            # every frame, as the actor reads them
     np.testing.assert_array_equal(allf[idx[:-2]], decode_frames(root, idx[:-2], CAMS[0])[0])
 
