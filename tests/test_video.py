@@ -60,7 +60,7 @@ def test_features_and_inputs_need_no_lerobot_dataset(videos, monkeypatch):
     def refuse(*a, **k): raise AssertionError("LeRobotDataset was opened")
     monkeypatch.setattr(lerobot_dataset.LeRobotDataset, "__init__", refuse)
     root = videos["h264"]
-    tab = load_chunks(root, chunk_len=30)
+    tab = load_chunks(root, chunk_len=30, empty_takeover="keep")
     f = chunk_features(root, tab, PixelEncoder(4))
     assert f.images.shape == (len(tab), 3, 48) and np.isfinite(f.images).all()
     want = PixelEncoder(4).encode(chunk_frames(root, tab["index"].to_numpy(), CAMS[1]))
@@ -71,7 +71,7 @@ def test_features_and_inputs_need_no_lerobot_dataset(videos, monkeypatch):
 
 def test_missing_video_is_named_and_can_be_skipped(videos, tmp_path):
     root = copy(videos["h264"], tmp_path / "gap")
-    tab = load_chunks(root, chunk_len=30)
+    tab = load_chunks(root, chunk_len=30, empty_takeover="keep")
     gone = video_files(root, [CAMS[2]]).path.iloc[0]
     gone.unlink()
     for call in (lambda: chunk_features(root, tab), lambda: chunk_frames(root, tab["index"].to_numpy(), CAMS[2]),
@@ -95,7 +95,7 @@ def test_missing_one_episode_skips_only_it(tmp_path):
     fi[2] = 7
     eps = eps.set_column(eps.schema.get_field_index(col), col, pa.array(fi))
     pq.write_table(eps, next((root / "meta" / "episodes").rglob("*.parquet")))
-    tab = load_chunks(root, chunk_len=30)
+    tab = load_chunks(root, chunk_len=30, empty_takeover="keep")
     with pytest.raises(DatasetError, match=r"file-007\.mp4 \(episodes \[2\]\)"): chunk_features(root, tab)
     said = []
     kept = drop_missing_videos(root, tab, log=said.append)
@@ -110,7 +110,7 @@ def test_videos_in_another_folder_are_the_missing_file_error(videos, tmp_path):
     (root / "videos").rename(root / "my_videos")
     want = r"3 video file\(s\) missing: .*moved/videos/observation\.images\.base/chunk-000/file-000\.mp4.*my_videos/.* is there"
     with pytest.raises(DatasetError, match=want):
-        chunk_features(root, load_chunks(root, chunk_len=30))
+        chunk_features(root, load_chunks(root, chunk_len=30, empty_takeover="keep"))
 
 
 def shift_index(root, by: int):
@@ -131,7 +131,7 @@ def test_shifted_index_reads_the_same_rows(videos, tmp_path, codec):
     src = videos["h264"] if codec == "h264" else make_synth(tmp_path / "img", SynthConfig(**CFG, image_size=16))
     root = copy(src, tmp_path / "shifted")
     shift_index(root, 1000)
-    a, b = load_chunks(src, chunk_len=30), load_chunks(root, chunk_len=30)
+    a, b = load_chunks(src, chunk_len=30, empty_takeover="keep"), load_chunks(root, chunk_len=30, empty_takeover="keep")
     assert (b["index"] - a["index"] == 1000).all()
     fa, fb = chunk_features(src, a, PixelEncoder(4)), chunk_features(root, b, PixelEncoder(4))
     for k in ("images", "state", "actions", "mask"): np.testing.assert_array_equal(getattr(fa, k), getattr(fb, k))
@@ -142,6 +142,6 @@ def test_shifted_index_reads_the_same_rows(videos, tmp_path, codec):
 
 def test_an_offset_after_the_table_never_misaligns(videos, tmp_path):
     root = copy(videos["h264"], tmp_path / "later")
-    tab = load_chunks(root, chunk_len=30)
+    tab = load_chunks(root, chunk_len=30, empty_takeover="keep")
     shift_index(root, 1)                                   # the dataset changes under a table built before
     with pytest.raises(DatasetError, match="frame index 0 not found"): chunk_features(root, tab, PixelEncoder(2))
