@@ -20,7 +20,8 @@ import numpy as np
 __all__ = ['PRECISION_NAMES', 'MPI_ENV', 'FINGERPRINT_PARTS', 'atomic_path', 'atomic_dir', 'is_torch', 'to_numpy', 'like',
            'check_finite', 'as_1d', 'default_device', 'compute_device', 'precision_tag', 'launcher_env', 'rank_world',
            'rank_device', 'share', 'wrap_ddp', 'unwrap', 'config_key', 'cached', 'made_seconds', 'stage_timer',
-           'process_map', 'file_fingerprint', 'data_fingerprint', 'array_fingerprint']
+           'process_map', 'file_fingerprint', 'part_fingerprints', 'combine_fingerprints', 'data_fingerprint',
+           'array_fingerprint']
 
 # %% ../nbs/00_core.ipynb #c0e00008
 def _umask() -> int:
@@ -296,19 +297,31 @@ def file_fingerprint(path, h=None) -> str:
     for p in parts: h.update(p)
     return h.hexdigest()
 
+def part_fingerprints(root,  # a LeRobot dataset folder
+                      parts=FINGERPRINT_PARTS,  # its sub-folders that count
+                      ) -> dict:
+    "The content fingerprint of each of the dataset's folders: {part: hex digest}."
+    root = Path(root)
+    if not root.is_dir(): raise ValueError(f"{root}: no such dataset folder")
+    out = {}
+    for part in parts:
+        h = hashlib.sha256()
+        for f in sorted(p for p in (root / part).rglob("*") if p.is_file() and not p.name.startswith(".")):
+            h.update(f.relative_to(root).as_posix().encode() + b"\0")
+            file_fingerprint(f, h)
+        out[part] = h.hexdigest()
+    return out
+
+def combine_fingerprints(fps: dict, n: int = 16) -> str:
+    "One short fingerprint of several parts' fingerprints."
+    return hashlib.sha256(json.dumps(fps, sort_keys=True).encode()).hexdigest()[:n]
+
 def data_fingerprint(root,  # a LeRobot dataset folder
                      parts=FINGERPRINT_PARTS,  # its sub-folders that count
                      n: int = 16,  # hex digits kept
                      ) -> str:
     "A content fingerprint of the dataset at `root`: the same for a copy, different when a file's content changes."
-    root = Path(root)
-    if not root.is_dir(): raise ValueError(f"{root}: no such dataset folder")
-    h = hashlib.sha256()
-    for part in parts:
-        for f in sorted(p for p in (root / part).rglob("*") if p.is_file() and not p.name.startswith(".")):
-            h.update(f.relative_to(root).as_posix().encode() + b"\0")
-            file_fingerprint(f, h)
-    return h.hexdigest()[:n]
+    return combine_fingerprints(part_fingerprints(root, parts), n)
 
 # %% ../nbs/00_core.ipynb #c0e00061
 def array_fingerprint(*arrays,  # numpy arrays, torch tensors, pandas columns, lists

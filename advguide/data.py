@@ -12,7 +12,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
-from .core import data_fingerprint
+from .core import combine_fingerprints, part_fingerprints
 
 # %% auto #0
 __all__ = ['SOURCES', 'TABLE_COLUMNS', 'V21_CONVERTER', 'HUMAN_RULES', 'HUMAN_COLS', 'EMPTY_TAKEOVER', 'SUCCESS_RULES', 'AGGS',
@@ -579,7 +579,9 @@ def load_chunks(root: str | Path | list,  # a LeRobot v3.0 dataset folder, or a 
                  success_col=success_col, human_col=human_col, subtask_col=subtask_col, extra=dict(extra),
                  empty_takeover=empty_takeover)
         df, labels = _chunks_of(Path(r), C[i], o)
-        entries[i].update(labels, fingerprint=data_fingerprint(r))
+        pf = part_fingerprints(r)                                                      # one pass over the files
+        entries[i].update(labels, fingerprint=combine_fingerprints(pf),
+                          table_fingerprint=combine_fingerprints({k: pf[k] for k in ("meta", "data")}))
         df["dataset"], df["src_episode"] = np.int16(i), df["episode"].to_numpy()
         df["episode"] += offset
         offset = int(df["episode"].max()) + 1

@@ -12,7 +12,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
-from .core import atomic_path, compute_device, data_fingerprint, precision_tag
+from .core import atomic_path, combine_fingerprints, compute_device, data_fingerprint, part_fingerprints, precision_tag
 from .data import DatasetError, check_roots, read_info, vector_keys
 from .video import check_videos, decode_frames, index_rows, video_cameras
 
@@ -238,10 +238,13 @@ def _check_table(roots: list, table: pd.DataFrame) -> list:
     fps = [None] * len(roots)
     for i, (root, rec) in enumerate(zip(roots, table.attrs.get("datasets") or [])):
         if not isinstance(rec, dict) or "fingerprint" not in rec: continue
-        fps[i] = data_fingerprint(root)
-        if fps[i] != rec["fingerprint"]:
-            raise DatasetError(f"{root}: changed since the chunk table was built (fingerprint {rec['fingerprint']}, now "
-                               f"{fps[i]}); rebuild the table with load_chunks")
+        pf = part_fingerprints(root)
+        fps[i] = combine_fingerprints(pf)                                          # the embedding cache's key
+        key, now = ("table_fingerprint", combine_fingerprints({k: pf[k] for k in ("meta", "data")}))
+        if key not in rec: key, now = "fingerprint", fps[i]                        # a record with the whole one only
+        if now != rec[key]:
+            raise DatasetError(f"{root}: changed since the chunk table was built ({key} {rec[key]}, now {now}); "
+                               "rebuild the table with load_chunks")
     return fps
 
 # %% ../nbs/02_embed.ipynb #b3f63c87

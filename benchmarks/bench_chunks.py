@@ -1,5 +1,7 @@
 """Chunk-table build time at paper scale (≈4.3 M frames, 30 Hz, ~2,000 episodes), side by side with
-a raw pyarrow read of the same columns and lerobot's own `LeRobotDataset` iterating the frames' non-image columns.
+a raw pyarrow read of the same columns and lerobot's own `LeRobotDataset` iterating the frames' non-image columns;
+and the cost of the data fingerprint (`advguide.core.data_fingerprint`, computed by every `load_chunks`) on that
+dataset and on generated datasets with images in parquet and in video (target: under 10 % of `load_chunks`).
 
     python benchmarks/bench_chunks.py [--frames 4300000] [--lerobot-frames 20000]
 
@@ -11,8 +13,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
+from advguide.core import data_fingerprint
 from advguide.data import load_chunks
-from advguide.synth import write_frames
+from advguide.synth import SynthConfig, make_synth, write_frames
 
 def paper_scale_frames(n_frames: int, seed: int = 0) -> pd.DataFrame:
     "Per-frame labels for ~n_frames frames in episodes of ~72 s (2,150 frames) at 30 Hz."
@@ -35,6 +38,13 @@ def best_of(fn, k=3):
         ts.append(time.perf_counter() - t0)
     return min(ts), out
 
+def fingerprint_cost(label: str, root: Path, t_load: float):
+    "Print the data fingerprint's time beside the time of the load_chunks that computes it."
+    t_fp, fp = best_of(lambda: data_fingerprint(root))
+    mb = sum(f.stat().st_size for f in root.rglob("*") if f.is_file()) / 1e6
+    print(f"data_fingerprint, {label} ({mb:,.0f} MB): {t_fp * 1e3:.0f} ms = {t_fp / t_load:.1%} of load_chunks "
+          f"({t_load:.2f} s, fingerprint included); target < 10 %")
+
 def main(n_frames: int, lr_frames: int):
     root = Path(tempfile.mkdtemp()) / "paper_scale"
     frames = paper_scale_frames(n_frames)
@@ -47,6 +57,12 @@ def main(n_frames: int, lr_frames: int):
     print(f"raw pyarrow read of the {len(cols)} columns: {t_raw:.2f} s")
     print(f"load_chunks: {t_ours:.2f} s for {len(frames):,} frames -> {len(table):,} chunks ({len(frames)/t_ours/1e6:.1f} M frames/s); target < 5 s")
     print(f"  = {t_ours/t_raw:.2f}x the raw column read")
+    fingerprint_cost("paper scale, labels only", root, t_ours)
+    for video in (None, "h264"):
+        gen = Path(tempfile.mkdtemp()) / f"synth-{video or 'parquet'}"
+        make_synth(gen, SynthConfig(n_demo=20, n_rollout=10, n_takeover=10, image_size=64), video=video)
+        t_load, _ = best_of(lambda: load_chunks(gen, empty_takeover="keep"))
+        fingerprint_cost(f"generated, images in {'video (' + video + ')' if video else 'parquet'}", gen, t_load)
     if lr_frames:
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
         ds = LeRobotDataset("advguide/bench", root=root)

@@ -163,7 +163,7 @@ def _example_copy(ctx, change=None):
 
 def _table(root, **kw):
     from advguide.data import load_chunks
-    return load_chunks(root, chunk_len=30, **kw)
+    return load_chunks(root, chunk_len=30, **{"empty_takeover": "keep", **kw})     # synthetic takeovers may need no operator
 
 
 def _rm_video(root, cam="observation.images.base"):
@@ -246,7 +246,8 @@ case("features-dataset-changed", lambda ctx: _vf(ctx, lambda v, e, s: e.chunk_fe
 case("features-dataset-column-too-large", lambda ctx: _vf(ctx, lambda v, e, s: e.chunk_features(ctx.example, _with_attrs(
     _table([ctx.example, ctx.example]), roots=None))), DatasetError, "'dataset' column does not fit 1 root(s)")
 case("features-index-shifted-after-table", lambda ctx: _vf(ctx, lambda v, e, s: (lambda r, t: (_shift_index(r), e.chunk_features(
-    r, t, cameras=[])))(*(lambda r: (r, _table(r)))(_example_copy(ctx)))), DatasetError, "frame index 0 not found")
+    r, _with_attrs(t, datasets=None), cameras=[])))(*(lambda r: (r, _table(r)))(_example_copy(ctx)))), DatasetError,
+    "frame index 0 not found")                                      # no fingerprint record (a hand-made table): still caught
 case("features-ambiguous-state", lambda ctx: _vf(ctx, lambda v, e, s: (lambda r: e.chunk_features(r, _table(r), cameras=[]))(
     _example_copy(ctx, lambda r: _edit_info(r, _ambiguous_state)))), DatasetError, "several float vectors could be the state")
 case("features-misspelled-state-key", lambda ctx: _vf(ctx, lambda v, e, s: e.chunk_features(

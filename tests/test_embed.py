@@ -3,6 +3,7 @@ import numpy as np
 from pathlib import Path
 import pytest
 import torch
+from advguide.data import DatasetError
 from advguide.embed import SmolVLMEncoder, PixelEncoder, chunk_features
 from advguide.tiny import make_tiny_smolvlm
 
@@ -60,6 +61,9 @@ def test_cache_follows_the_data_not_the_metadata(tmp_path):
     t = pq.read_table(f)
     base, wrist = "observation.images.base", "observation.images.right_wrist"
     pq.write_table(t.set_column(t.schema.get_field_index(base), base, t.column(wrist)), f)   # same metadata, other images
+    with pytest.raises(DatasetError, match="changed since the chunk table was built"):     # the old table is refused
+        chunk_features(root, tab, PixelEncoder(4), cache_dir=cache)
+    tab = load_synth(root)                                          # the table of the changed data
     after = chunk_features(root, tab, PixelEncoder(4), cache_dir=cache)
     assert not np.array_equal(after.images[:, 0], before.images[:, 0])
     np.testing.assert_array_equal(after.images, chunk_features(root, tab, PixelEncoder(4)).images)

@@ -144,4 +144,7 @@ def test_an_offset_after_the_table_never_misaligns(videos, tmp_path):
     root = copy(videos["h264"], tmp_path / "later")
     tab = load_chunks(root, chunk_len=30, empty_takeover="keep")
     shift_index(root, 1)                                   # the dataset changes under a table built before
+    with pytest.raises(DatasetError, match="changed since the chunk table was built"):
+        chunk_features(root, tab, PixelEncoder(2))
+    tab.attrs["datasets"] = None                           # a table without its fingerprint record: still never misaligned
     with pytest.raises(DatasetError, match="frame index 0 not found"): chunk_features(root, tab, PixelEncoder(2))
