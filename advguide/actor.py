@@ -364,10 +364,12 @@ def load_policy(path,  # local checkpoint folder (config.json + model.safetensor
 def frame_labels(table: pd.DataFrame,  # chunk table of one dataset
                  z=None,  # calibrated advantages, one per table row
                  root=None,  # the dataset: take each frame's own human flag from its `human_col` (else the chunk's)
-                 human_col: str = "intervention",  # per-frame human-execution flag in the dataset
+                 human_col: str | None = None,  # per-frame human flag; None: the one load_chunks used, else intervention
                  ) -> pd.DataFrame:
     "Per-frame weight labels (chunk row, human, z, source) of the frames the table's chunks cover, by dataset frame index."
     if table["dataset"].nunique() != 1: raise ValueError("frame_labels needs the chunk table of one dataset (frame indices are per dataset)")
+    recs, d = table.attrs.get("datasets") or [], int(table["dataset"].iloc[0])
+    human_col = human_col or (recs[d].get("human_col") if d < len(recs) else None) or "intervention"   # HIL-SERL's too
     if z is not None and len(z) != len(table): raise ValueError(f"z has {len(z)} rows, the chunk table has {len(table)}")
     n = table.n_frames.to_numpy()
     row = np.repeat(np.arange(len(table)), n)

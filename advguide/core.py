@@ -11,6 +11,7 @@ import os
 import shutil
 import tempfile
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import asdict, is_dataclass
 from pathlib import Path
@@ -211,9 +212,16 @@ def cached(path: Path,  # the result: a file (with a suffix) or a folder
     log(f"  made    {path} ({dt:.0f} s)")
     return path
 
+def _seconds(sidecar: Path) -> float:
+    "The seconds a sidecar recorded; NaN, with a warning naming it, when it cannot be read (it only holds timing)."
+    try: return float(json.loads(sidecar.read_text())["seconds"])
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        warnings.warn(f"{sidecar}: unreadable timing sidecar ({e}); its result's making time is unknown (delete it)")
+        return np.nan
+
 def made_seconds(paths) -> float:
     "Seconds it took to make `paths` (cached results), as their sidecars recorded; NaN when one has none."
-    ts = [json.loads(f.read_text())["seconds"] if (f := _made_file(p)).is_file() else np.nan for p in paths]
+    ts = [_seconds(f) if (f := _made_file(p)).is_file() else np.nan for p in paths]
     return float(np.sum(ts)) if ts else 0.0
 
 # %% ../nbs/00_core.ipynb #1fe7b8b5

@@ -382,8 +382,12 @@ def save_outputs(out: pd.DataFrame, cfg: CriticConfig, path) -> Path:
 def load_outputs(path) -> tuple[pd.DataFrame, CriticConfig]:
     "Critic outputs and the configuration that produced them."
     import pyarrow.parquet as pq
-    t = pq.read_table(path)
-    return t.to_pandas(), CriticConfig(**json.loads(t.schema.metadata[b"advguide.critic"]))
+    try: t = pq.read_table(path)
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: not a readable critic outputs file ({e}); write it again with save_outputs") from None
+    meta = (t.schema.metadata or {}).get(b"advguide.critic")
+    if meta is None: raise ValueError(f"{path}: has no critic configuration in its metadata (not written by save_outputs)")
+    return t.to_pandas(), CriticConfig(**json.loads(meta))
 
 # %% ../nbs/03_critic.ipynb #645e02d3
 def chain_dataset(n_episodes: int = 300, K: int = 4, p: float = 0.6, seed: int = 0):

@@ -410,6 +410,25 @@ case("critic-checkpoint-truncated", lambda ctx: _critic_then(ctx, lambda ck: (_c
      ValueError, "critic.pt: checkpoint cannot be read, it is truncated or corrupt")
 case("critic-checkpoint-garbage", lambda ctx: _critic_then(ctx, lambda ck: (_corrupt(ck, "critic.pt"), _train_critic(ctx, ckpt_dir=ck))),
      ValueError, "to start fresh")
+def _outputs_file(ctx, content: bytes) -> Path:
+    f = ctx.tmp("outputs") / "iql.parquet"
+    f.write_bytes(content)
+    return f
+
+
+case("critic-outputs-file-truncated", lambda ctx: __import__("advguide.critic").critic.load_outputs(
+    _outputs_file(ctx, b"PAR1\x00\x01")), ValueError, "not a readable critic outputs file")
+case("critic-outputs-file-without-config", lambda ctx: __import__("advguide.critic").critic.load_outputs(
+    _plain_parquet(ctx)), ValueError, "has no critic configuration")
+
+
+def _plain_parquet(ctx) -> Path:
+    import pandas as pd
+    f = ctx.tmp("outputs") / "plain.parquet"
+    pd.DataFrame({"q": [0.0], "v": [0.0], "v_target": [0.0]}).to_parquet(f)
+    return f
+
+
 case("critic-outputs-batch-size-0", lambda ctx: __import__("advguide.critic").critic.critic_outputs(_train_critic(ctx)[0], batch_size=0),
      ValueError, "batch_size must be an integer >= 1, got 0")
 case("actor-batch-size-0", lambda ctx: _actor_cfg(batch_size=0), ValueError, "batch_size must be >= 1, got 0")

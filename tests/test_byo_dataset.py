@@ -90,6 +90,15 @@ def test_hil_flags_and_reward_found_without_naming(dsets):
     assert chunk_summary(t).success_rule.tolist() == ["'next.reward' > 0 (last frame)"] * 2
 
 
+def test_stage_three_frame_labels_read_the_hil_flags(dsets):
+    "actor.frame_labels takes each frame's flag from the column load_chunks used (HIL-SERL's), not a fixed name."
+    from advguide.actor import frame_labels
+    t = load_chunks(dsets["hil"], episodes=dsets["labels"])
+    lab = frame_labels(t, root=dsets["hil"])
+    per_chunk = lab.groupby("row").human.mean().to_numpy()
+    assert np.allclose(per_chunk, t.human_frac.to_numpy())              # the frames' own flags, chunk by chunk
+
+
 def test_dagger_bool_flags(dsets):
     t = load_chunks(dsets["dagger"], source="takeover", success=True)
     assert t.attrs["chunk_len"] == 30 and t.attrs["datasets"][0]["human_col"] == "intervention"
