@@ -272,9 +272,9 @@ def _read(f, start: int, size: int) -> bytes:
     f.seek(start)
     return f.read(size)
 
-def _sampled(f, start: int, size: int) -> list[bytes]:
-    "`_BLOCKS` evenly spaced blocks of the byte range [start, start + size)."
-    return [_read(f, start + (size - _BLOCK) * i // (_BLOCKS - 1), _BLOCK) for i in range(_BLOCKS)]
+def _sampled(f, start: int, size: int, count: int = _BLOCKS) -> list[bytes]:
+    "`count` evenly spaced blocks of the byte range [start, start + size)."
+    return [_read(f, start + (size - _BLOCK) * i // (count - 1), _BLOCK) for i in range(count)]
 
 def _parquet_parts(f, path: Path, size: int) -> list[bytes]:
     "The footer, the flat (and small) column chunks whole and samples of the large nested ones."
@@ -287,9 +287,10 @@ def _parquet_parts(f, path: Path, size: int) -> list[bytes]:
         for j in range(rg.num_columns):
             c = rg.column(j)
             start = c.dictionary_page_offset if c.has_dictionary_page else c.data_page_offset
-            flat = md.schema.column(j).max_repetition_level == 0 and c.physical_type != "BYTE_ARRAY"
-            whole = flat or c.total_compressed_size <= _WHOLE
-            parts += [_read(f, start, c.total_compressed_size)] if whole else _sampled(f, start, c.total_compressed_size)
+            size_c, binary = c.total_compressed_size, c.physical_type in ("BYTE_ARRAY", "FIXED_LEN_BYTE_ARRAY")
+            flat = md.schema.column(j).max_repetition_level == 0
+            if size_c <= _BLOCK or (not binary and (flat or size_c <= _WHOLE)): parts.append(_read(f, start, size_c))
+            else: parts += _sampled(f, start, size_c, _BLOCKS if not binary else 4)  # images: sizes say most
     return parts
 
 def file_fingerprint(path, h=None) -> str:

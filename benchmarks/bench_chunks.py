@@ -16,6 +16,7 @@ import pyarrow.parquet as pq
 from advguide.core import data_fingerprint
 from advguide.data import load_chunks
 from advguide.synth import SynthConfig, make_synth, write_frames
+from timing import best_of
 
 def paper_scale_frames(n_frames: int, seed: int = 0) -> pd.DataFrame:
     "Per-frame labels for ~n_frames frames in episodes of ~72 s (2,150 frames) at 30 Hz."
@@ -30,13 +31,6 @@ def paper_scale_frames(n_frames: int, seed: int = 0) -> pd.DataFrame:
                          "success": rng.random(len(lengths))[ep] < 0.7, "intervention": (src[ep] == 2) & (rng.random(n) < 0.3),
                          "subtask": ((np.arange(n) - starts) * 5 // lengths[ep]).astype(np.int64)})
 
-def best_of(fn, k=3):
-    ts = []
-    for _ in range(k):
-        t0 = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t0)
-    return min(ts), out
 
 def fingerprint_cost(label: str, root: Path, t_load: float):
     "Print the data fingerprint's time beside the time of the load_chunks that computes it."

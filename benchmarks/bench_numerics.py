@@ -12,14 +12,8 @@ import pandas as pd
 from advguide.advantage import nstep_td
 from advguide.calibrate import Calibrator
 from advguide.diagnostics import eta_squared
+from timing import best_of as best
 
-def best(fn, k=3):
-    ts = []
-    for _ in range(k):
-        t0 = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t0)
-    return min(ts), out
 
 def table(n, seed=0):
     "A chunk-table-like set of columns: episodes of 50-300 chunks, terminal rewards on 60% of episodes."

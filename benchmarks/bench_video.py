@@ -14,15 +14,9 @@ from advguide.synth import SynthConfig, make_synth
 from advguide.data import load_chunks
 from advguide.video import decode_frames, video_cameras, video_files
 from advguide.data import read_info
+from timing import best_of
 
 
-def best_of(fn, k=3):
-    ts = []
-    for _ in range(k):
-        t0 = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t0)
-    return min(ts), out
 
 
 def sequential(paths) -> int:
