@@ -235,7 +235,7 @@ class VLMSegmenter:
                                  f"model {self.model!r}; stopping (no episode can be segmented)") from None
         except json.JSONDecodeError as e: r = str(e.doc)                 # JSON declared, something else sent
         if isinstance(r, str) or not getattr(r, "choices", None):
-            raise RuntimeError(f"the endpoint answered HTTP 200 without a chat-completions JSON reply (got {str(r)[:60]!r}): "
+            raise RuntimeError(f"the endpoint answered HTTP 200 without a chat-completions JSON reply (got {self._scrub(str(r))[:60]!r}): "
                                "is the base URL the API root (e.g. http://host:8000/v1)?")
         return r.choices[0].message.content
 

@@ -116,6 +116,10 @@ def test_html_with_http_200_is_a_failure_of_that_episode_not_of_the_run(server, 
     server.reply = lambda body: (200, b"<html>not json</html>", "application/json")
     out = seg(server, tmp_path, monkeypatch, max_attempts=1).segment_episode(episode)
     assert isinstance(out, Failure) and "is the base URL the API root" in out.error and "<html>not json" in out.error
+    echoed = b"<html>" + b"x" * 48 + KEY.encode() + b"</html>"                      # the key across the 60-character cut
+    server.reply = lambda body: (200, echoed, "application/json")
+    out = seg(server, tmp_path, monkeypatch, max_attempts=1).segment_episode(episode)
+    assert isinstance(out, Failure) and KEY[:6] not in out.error and "[API key hidden]"[:4] in out.error
 
 def test_a_cached_reply_is_validated_again_and_a_bad_file_is_asked_again(server, episode, tmp_path, monkeypatch):
     server.script = [("reply", json.dumps(GOOD))] * 3
