@@ -117,22 +117,23 @@ def _torchcodec_frames(path: Path, want: np.ndarray, batch: int, bar):
         w = want[b:b + batch]
         run = w[-1] - w[0] == len(w) - 1                                            # consecutive: decode the range
         got = dec.get_frames_in_range(int(w[0]), int(w[-1]) + 1) if run else dec.get_frames_at(indices=[int(i) for i in w])
-        yield b, got.data.permute(0, 2, 3, 1).numpy()
+        yield b, got.data.permute(0, 2, 3, 1).numpy(), got.pts_seconds.numpy().astype(np.float64)
         bar.update(min(b + batch, len(want)))
 
 def _pyav_frames(path: Path, want: np.ndarray, batch: int, bar):
     "As `_torchcodec_frames`, with PyAV (one sequential decode)."
     import av
     with av.open(str(path)) as c:
-        i, k, buf = 0, 0, []
+        i, k, buf, pts = 0, 0, [], []
         for fr in c.decode(video=0):
             while k < len(want) and want[k] == i:
                 buf.append(fr.to_ndarray(format="rgb24"))
+                pts.append(float(fr.time))
                 k += 1
             i += 1
             if len(buf) >= batch or k == len(want):
-                if buf: yield k - len(buf), np.stack(buf)
-                buf = []
+                if buf: yield k - len(buf), np.stack(buf), np.array(pts)
+                buf, pts = [], []
                 bar.update(k)
             if k == len(want): return
     if k < len(want): raise DatasetError(f"{path}: frame {int(want[k])} asked for but the video has {i} frames")
@@ -158,6 +159,7 @@ def decode_frames(root,  # a LeRobot dataset folder
                   batch: int = 256,  # frames decoded at once
                   display: bool | None = None,  # progress bar (default: for more than 2000 frames)
                   log=print,  # where skip counts go
+                  tolerance_s: float = 1e-4,  # a decoded frame this far from its timestamp is refused (lerobot's default)
                   ) -> tuple[np.ndarray, np.ndarray]:
     "(uint8 frames (K, H, W, 3) of the kept `index` entries, `kept` mask over `index`), each video file decoded once."
     from fastprogress.fastprogress import progress_bar
@@ -176,17 +178,25 @@ def decode_frames(root,  # a LeRobot dataset folder
     for p in sorted(set(paths), key=str):                                          # each file once, frames in order
         sel = np.flatnonzero(paths == p)
         want, inv = np.unique(np.round(q[sel] * _fps(p, backend)).astype(np.int64), return_inverse=True)
-        plan.append((p, sel, want, inv))
-    total = sum(len(w) for _, _, w, _ in plan)
+        req = np.empty(len(want))
+        req[inv] = q[sel]                                                          # the time asked of each frame
+        plan.append((p, sel, want, inv, req))
+    total = sum(len(w) for _, _, w, _, _ in plan)
     bar = progress_bar(range(max(total, 1))) if (total > 2000 if display is None else display) else None
     if bar is not None: bar.update(0)
     done = 0
-    for p, sel, want, inv in plan:
+    for p, sel, want, inv, req in plan:
         part = np.zeros((len(want), *out.shape[1:]), np.uint8)
         try:
-            for b, frames in (_torchcodec_frames if backend == "torchcodec" else _pyav_frames)(p, want, batch, _Bar(bar, done)):
+            for b, frames, pts in (_torchcodec_frames if backend == "torchcodec" else _pyav_frames)(p, want, batch, _Bar(bar, done)):
                 if frames.shape[1:] != part.shape[1:]:
                     raise DatasetError(f"{p}: frames are {frames.shape[1:]}, info.json says {camera} is {tuple(part.shape[1:])}")
+                off = np.abs(pts - req[b:b + len(frames)])
+                if (off >= tolerance_s).any():                                          # as lerobot's decoder refuses
+                    j = int(np.argmax(off >= tolerance_s))
+                    raise DatasetError(f"{p}: the frame for {req[b + j]:.4f} s decodes at {pts[j]:.4f} s (more than "
+                                       f"{tolerance_s} s away): the video's timing does not match the data's timestamps "
+                                       "(variable frame rate, dropped frames or a wrong from_timestamp); re-encode it")
                 part[b:b + len(frames)] = frames
         except (RuntimeError, OSError) as e:
             raise DatasetError(f"{p}: decoding failed ({type(e).__name__}: {str(e)[:200]}); the file is damaged or "

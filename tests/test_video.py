@@ -148,3 +148,18 @@ def test_an_offset_after_the_table_never_misaligns(videos, tmp_path):
         chunk_features(root, tab, PixelEncoder(2))
     tab.attrs["datasets"] = None                           # a table without its fingerprint record: still never misaligned
     with pytest.raises(DatasetError, match="frame index 0 not found"): chunk_features(root, tab, PixelEncoder(2))
+
+
+@pytest.mark.parametrize("backend", ["torchcodec", "pyav"])
+def test_frames_off_their_timestamps_are_refused(videos, tmp_path, backend):
+    "A frame that decodes away from the time the data asks for is refused, as lerobot's decoder refuses it."
+    root = copy(videos["h264"], tmp_path / "late")
+    f = next((root / "data").rglob("*.parquet"))
+    t = pq.read_table(f)
+    late = pc.add(t.column("timestamp"), pa.scalar(0.01, t.schema.field("timestamp").type))   # a third of a frame late
+    pq.write_table(t.set_column(t.schema.get_field_index("timestamp"), "timestamp", late), f)
+    index = pq.read_table(f, columns=["index"]).column("index").to_numpy()[:5]
+    with pytest.raises(DatasetError, match=r"decodes at .* s \(more than 0.0001 s away\)"):
+        decode_frames(root, index, CAMS[0], backend=backend)
+    frames, kept = decode_frames(root, index, CAMS[0], backend=backend, tolerance_s=0.02)     # a looser tolerance, asked for
+    assert kept.all() and len(frames) == 5
