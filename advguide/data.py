@@ -181,7 +181,8 @@ def index_rows(index: np.ndarray,  # the dataset's `index` column, in file order
     ok = srt[pos] == wanted if len(srt) else np.zeros(len(wanted), bool)
     if not ok.all():
         span = f"{int(srt[0])}..{int(srt[-1])}" if len(srt) else "nothing"
-        raise DatasetError(f"{root}: no frame with index {int(wanted[~ok][0])} (its index runs {span}); "
+        v = int(wanted[~ok][0])
+        raise DatasetError(f"{root}: frame index {v} not found in data/: no frame with index {v} (its index runs {span}); "
                            "was the chunk table built from another dataset?")
     return pos if order is None else order[pos]
 

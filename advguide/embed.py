@@ -13,8 +13,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 from .core import atomic_path, combine_fingerprints, compute_device, data_fingerprint, part_fingerprints, precision_tag
-from .data import DatasetError, check_roots, read_info, vector_keys
-from .video import check_videos, decode_frames, index_rows, video_cameras
+from .data import DatasetError, check_roots, index_rows, read_info, vector_keys
+from .video import check_videos, decode_frames, video_cameras
 
 # %% auto #0
 __all__ = ['LITE0_BLOCKS', 'fingerprint', 'log', 'PixelEncoder', 'EfficientNetLite0Encoder', 'SmolVLMEncoder', 'camera_keys',

@@ -13,9 +13,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from fastcore.basics import patch
 from .core import atomic_path, default_device
-from .data import check_roots, read_info, vector_keys
+from .data import check_roots, index_rows, read_info, vector_keys
 from .embed import camera_keys, chunk_frames
-from .video import drop_missing_videos, index_rows, video_cameras
+from .video import drop_missing_videos, video_cameras
 
 # %% auto #0
 __all__ = ['SEGMENT_COLUMNS', 'SCHEMA', 'log', 'VLM_COLUMNS', 'Segment', 'label_status', 'segments_frame', 'segments_from_stages',

@@ -9,10 +9,10 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
-from .data import DatasetError, read_info, next_rows
+from .data import DatasetError, index_rows, read_info, next_rows
 
 # %% auto #0
-__all__ = ['frame_rows', 'index_rows', 'video_cameras', 'video_files', 'check_videos', 'decode_frames', 'drop_missing_videos']
+__all__ = ['frame_rows', 'video_cameras', 'video_files', 'check_videos', 'decode_frames', 'drop_missing_videos']
 
 # %% ../nbs/01a_video.ipynb #e58ae4bc
 def frame_rows(root,  # a LeRobot dataset folder
@@ -29,19 +29,6 @@ def frame_rows(root,  # a LeRobot dataset folder
     if df["index"].duplicated().any():
         raise DatasetError(f"{root}: column 'index' repeats value {int(df['index'][df['index'].duplicated()].iloc[0])}")
     return df
-
-def index_rows(index_col: np.ndarray,  # the dataset's `index` column, in file order
-               index: np.ndarray,  # the global frame indices wanted
-               root="dataset",  # for messages
-               ) -> np.ndarray:
-    "Row positions of the frames whose `index` *value* is `index` (a DatasetError names the first one absent)."
-    order = np.argsort(index_col, kind="stable")
-    pos = np.searchsorted(index_col[order], index)
-    pos = np.minimum(pos, len(order) - 1)
-    rows = order[pos]
-    bad = index_col[rows] != index
-    if bad.any(): raise DatasetError(f"{root}: frame index {int(np.asarray(index)[bad][0])} not found in data/")
-    return rows
 
 # %% ../nbs/01a_video.ipynb #250bd2fc
 def video_cameras(info: dict) -> list[str]:
