@@ -17,5 +17,5 @@ setuptools.setup(
     install_requires=reqs('requirements'),
     extras_require={'dev': reqs('dev_requirements'), 'sim': reqs('sim_requirements')},
     classifiers=['Programming Language :: Python :: 3.12', 'Intended Audience :: Science/Research'],
-    entry_points={'nbdev': [f"{cfg['lib_path']}={cfg['lib_path']}._modidx:d"]},
+    entry_points={'nbdev': [f"{cfg['lib_path']}={cfg['lib_path']}._modidx:d"], 'console_scripts': reqs('console_scripts')},
 )
