@@ -5,7 +5,7 @@ STAMP := $(VENV)/.installed
 export HF_HUB_OFFLINE := 1
 export MPLBACKEND := Agg
 
-.PHONY: tour test venv readme bench example
+.PHONY: tour test venv readme bench example docs outputs core-install
 
 $(STAMP): settings.ini setup.py
 	bash .ci/venv.sh
@@ -25,11 +25,23 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check advguide tests benchmarks .ci nbs
 
+## the documentation site, offline (Sphinx + myst-nb): every notebook with its outputs and API entries -> _build/html/
+docs: $(STAMP)
+	$(VENV)/bin/python .ci/docs.py
+
+## re-execute every notebook in place so it is committed with its outputs (make test checks they are current)
+outputs: $(STAMP)
+	OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(VENV)/bin/python .ci/outputs.py
+
+## the light install alone (make test runs it too): the wheel, core-only, in a fresh Python 3.10 venv, numeric core tests
+core-install:
+	bash .ci/core_install.sh
+
 ## regenerate README.md from nbs/index.ipynb
 readme: $(STAMP)
 	$(VENV)/bin/python .ci/readme.py
 
-## regenerate the committed example dataset under data/example
+## regenerate the committed example dataset under advguide/example (shipped in the package)
 example: $(STAMP)
 	$(VENV)/bin/python -c "from advguide.synth import write_example; write_example()"
 

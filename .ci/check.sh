@@ -20,5 +20,7 @@ echo "== ruff: unused/undefined names, statements joined by semicolons, lines ov
 ruff check advguide tests benchmarks .ci nbs
 echo "== nbdev_test (slow cells skipped)"
 nbdev_test --n_workers "$workers" --timing
+echo "== the light install: wheel, core-only, Python 3.10 venv, numeric core tests"
+bash .ci/core_install.sh
 echo "== pytest tests/"
 python -m pytest tests -q -p no:cacheprovider -n "$workers" --dist loadscope --durations=10

@@ -18,7 +18,7 @@ if [ ! -x .venv/bin/python ]; then
   "$py" -m venv .venv
   .venv/bin/python -m pip install -q --upgrade pip
 fi
-.venv/bin/python -m pip install -q -e ".[dev,sim]"
+.venv/bin/python -m pip install -q -e ".[all,dev]"
 # papermill runs notebooks through a registered `python3` kernel; register the venv's own.
 .venv/bin/python -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (advguide)" >/dev/null
 touch .venv/.installed

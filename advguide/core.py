@@ -6,6 +6,7 @@
 from __future__ import annotations
 import functools
 import hashlib
+import importlib.util
 import json
 import os
 import shutil
@@ -18,11 +19,26 @@ from pathlib import Path
 import numpy as np
 
 # %% auto #0
-__all__ = ['PRECISION_NAMES', 'MPI_ENV', 'FINGERPRINT_PARTS', 'atomic_path', 'atomic_dir', 'is_torch', 'to_numpy', 'like',
-           'check_finite', 'as_1d', 'default_device', 'compute_device', 'precision_tag', 'launcher_env', 'rank_world',
-           'rank_device', 'share', 'wrap_ddp', 'unwrap', 'config_key', 'cached', 'made_seconds', 'stage_timer',
-           'process_map', 'file_fingerprint', 'part_fingerprints', 'combine_fingerprints', 'data_fingerprint',
-           'array_fingerprint']
+__all__ = ['EXTRAS', 'PRECISION_NAMES', 'MPI_ENV', 'FINGERPRINT_PARTS', 'requires', 'atomic_path', 'atomic_dir', 'is_torch',
+           'to_numpy', 'like', 'check_finite', 'as_1d', 'default_device', 'compute_device', 'precision_tag',
+           'launcher_env', 'rank_world', 'rank_device', 'share', 'wrap_ddp', 'unwrap', 'config_key', 'cached',
+           'made_seconds', 'stage_timer', 'process_map', 'file_fingerprint', 'part_fingerprints',
+           'combine_fingerprints', 'data_fingerprint', 'array_fingerprint']
+
+# %% ../nbs/00_core.ipynb #49de2b2f
+EXTRAS = {"train": "critics, actors and the training loop", "lerobot": "LeRobot datasets, policies and lerobot-train",
+          "vlm": "sub-task segmentation with a VLM", "notebooks": "figures and statistics models",
+          "sim": "the ALOHA simulator and the simulated study"}  # extra -> what it is for (settings.ini has the packages)
+
+def requires(extra: str,  # the extra that installs `modules` (a key of `EXTRAS`)
+             *modules: str,  # top-level modules to look for (not imported here)
+             user: str = "this part of advguide"):  # who needs them, for the message (a module's __name__)
+    "Check that `modules` can be imported; else an ImportError naming the extra: pip install \"advguide[extra]\"."
+    if extra not in EXTRAS: raise ValueError(f"extra must be one of {sorted(EXTRAS)}, got {extra!r}")
+    missing = [m for m in modules if importlib.util.find_spec(m) is None]
+    if missing:
+        raise ImportError(f"{user} needs {', '.join(missing)} ({EXTRAS[extra]}), which is not installed: "
+                          f"pip install \"advguide[{extra}]\" (or \"advguide[all]\")")
 
 # %% ../nbs/00_core.ipynb #c0e00008
 def _umask() -> int:

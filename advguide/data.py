@@ -613,8 +613,8 @@ def chunk_summary(table: pd.DataFrame) -> pd.DataFrame:
 
 # %% ../nbs/00_data.ipynb #274806f5
 def example_root() -> Path:
-    "The bundled example dataset (`data/example`, written by `advguide.synth.write_example`)."
-    root = Path(__file__).resolve().parents[1] / "data" / "example"
+    "The bundled example dataset (`advguide/example`, shipped in the package; written by `advguide.synth.write_example`)."
+    root = Path(__file__).resolve().parent / "example"
     if not (root / "meta" / "info.json").is_file():
         raise DatasetError(f"{root}: the example dataset is missing; write it with `make example` (advguide.synth.write_example)")
     return root

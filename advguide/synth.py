@@ -220,8 +220,8 @@ def load_synth(root: str | Path, chunk_len: int | None = None, **kwargs) -> pd.D
 EXAMPLE_CONFIG = SynthConfig(n_demo=10, n_rollout=10, n_takeover=10, seed=0)
 
 def write_example(root: str | Path | None = None) -> Path:
-    "Regenerate the bundled example dataset (default: data/example of the repository)."
-    root = Path(root) if root is not None else Path(__file__).resolve().parents[1] / "data" / "example"
+    "Regenerate the bundled example dataset (default: advguide/example, shipped in the package)."
+    root = Path(root) if root is not None else Path(__file__).resolve().parent / "example"
     return make_synth(root, EXAMPLE_CONFIG)
 
 # %% ../nbs/01_synth.ipynb #ad7aa303

@@ -1,0 +1,113 @@
+"""Notebooks committed with their outputs: regenerate them, or check that they are current.
+
+    python .ci/outputs.py              # execute every notebook in place (slow cells skipped, as nbdev_test) -> make outputs
+    python .ci/outputs.py nbs/07_calibrate.ipynb ...   # only these
+    python .ci/outputs.py --check      # cheap: every notebook's outputs were made from its current code cells
+
+The record is `nbs/outputs.json`: notebook -> sha256 of its code cells' sources at the time its outputs were made.
+`make test` runs `--check`, so a notebook whose code changed after its outputs were made fails with the fix (run
+`make outputs`), without executing anything. Outputs are scrubbed of machine paths (the checkout's folder, the home
+folder, temporary folders) before they are written."""
+import argparse, hashlib, json, os, re, sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+NBS = ROOT / "nbs"
+RECORD = NBS / "outputs.json"
+SKIP_FLAGS = {"slow"}                                              # settings.ini tst_flags: cells nbdev_test skips
+DIRECTIVE = re.compile(r"^\s*#\s*\|\s*(\S+)\s*(.*)$")
+TMP = re.compile(r"/tmp/[A-Za-z0-9_.-]+")
+
+
+def notebooks() -> list[Path]:
+    "The notebooks committed with outputs: the library chapters, the README notebook and the figure notebooks."
+    return sorted(NBS.glob("*.ipynb")) + sorted((NBS / "figures").glob("*.ipynb"))
+
+
+def source_hash(nb: dict) -> str:
+    "sha256 of a notebook's code cells' sources, in order (what its outputs were made from)."
+    srcs = ["".join(c["source"]) if isinstance(c["source"], list) else c["source"] for c in nb["cells"]
+            if c["cell_type"] == "code"]
+    return hashlib.sha256(json.dumps(srcs).encode()).hexdigest()
+
+
+def skipped(src: str) -> bool:
+    "Does nbdev_test skip this code cell (a skip flag, or `#| eval: false`)?"
+    for line in src.splitlines():
+        m = DIRECTIVE.match(line)
+        if m is None: return False
+        name, arg = m.group(1).rstrip(":"), m.group(2).strip().lower()
+        if name in SKIP_FLAGS or (name == "eval" and arg == "false"): return True
+    return False
+
+
+def scrub(text: str) -> str:
+    "Output text without machine paths: the checkout's folder becomes '.', the home folder '~', temp folders /tmp/…."
+    text = text.replace(str(ROOT), ".").replace(str(Path.home()), "~")
+    return TMP.sub("/tmp/…", text)
+
+
+def _scrub_outputs(cell):
+    for o in cell.get("outputs", []):
+        if "text" in o: o["text"] = scrub("".join(o["text"]) if isinstance(o["text"], list) else o["text"])
+        for k, v in (o.get("data") or {}).items():
+            if k.startswith("text/"): o["data"][k] = scrub("".join(v) if isinstance(v, list) else v)
+        if "traceback" in o: o["traceback"] = [scrub(t) for t in o["traceback"]]
+
+
+def execute(path: Path) -> str:
+    "Execute notebook `path` in its folder, write it back with its outputs (clean, scrubbed); returns its source hash."
+    from execnb.nbio import read_nb, write_nb
+    from execnb.shell import CaptureShell
+    os.environ.setdefault("IN_TEST", "1")
+    nb = read_nb(path)
+    cwd = os.getcwd()
+    os.chdir(path.parent)
+    try: CaptureShell(path).run_all(nb, exc_stop=True, preproc=lambda c: c.cell_type != "code" or skipped(c.source))
+    finally: os.chdir(cwd)
+    for c in nb.cells:
+        if c.cell_type == "code": _scrub_outputs(c)
+    write_nb(nb, path)
+    from nbdev.clean import nbdev_clean
+    nbdev_clean.__wrapped__(fname=str(path))                                      # the form `make test` checks
+    return source_hash(json.loads(path.read_text()))
+
+
+def check(paths: list[Path]) -> list[str]:
+    "Problems: notebooks whose code changed after their outputs were made, or that were never executed."
+    rec = json.loads(RECORD.read_text()) if RECORD.is_file() else {}
+    bad = []
+    for p in paths:
+        key = str(p.relative_to(ROOT))
+        h = source_hash(json.loads(p.read_text()))
+        if rec.get(key) != h: bad.append(f"{key}: outputs not made from its current code cells" if key in rec
+                                          else f"{key}: no outputs on record")
+    return bad
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("paths", nargs="*", type=Path, help="notebooks (default: all)")
+    ap.add_argument("--check", action="store_true", help="only check the record (no execution)")
+    ap.add_argument("--workers", type=int, default=int(os.environ.get("ADVGUIDE_TEST_WORKERS", 2)))
+    a = ap.parse_args(argv)
+    paths = [p.resolve() for p in a.paths] or notebooks()
+    if a.check:
+        bad = check(paths)
+        for b in bad: print("FAIL:", b)
+        if bad: sys.exit("run `make outputs` (or `python .ci/outputs.py NOTEBOOK`) and commit the notebooks")
+        print(f"outputs current for {len(paths)} notebooks")
+        return
+    rec = json.loads(RECORD.read_text()) if RECORD.is_file() else {}
+    with ProcessPoolExecutor(a.workers) as ex:
+        for p, h in zip(paths, ex.map(execute, paths)):
+            rec[str(p.relative_to(ROOT))] = h
+            print(f"executed {p.relative_to(ROOT)}", flush=True)
+    tmp = RECORD.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(dict(sorted(rec.items())), indent=1) + "\n")
+    tmp.replace(RECORD)
+
+
+if __name__ == "__main__":
+    main()
