@@ -12,7 +12,7 @@ $(STAMP): settings.ini setup.py
 
 venv: $(STAMP)
 
-## the main job: load the bundled example dataset and print its chunk table summary
+## print the bundled example dataset's chunk table summary (the README's tour)
 tour: $(STAMP)
 	$(VENV)/bin/python -c "from advguide.data import tour; tour()"
 
@@ -53,7 +53,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_actor.py
 	MUJOCO_GL=egl $(VENV)/bin/python benchmarks/bench_sim.py
 
-## regenerate the paper's figures and tables into figures/ (every nbs/figures/*.ipynb under papermill)
+## the main job: regenerate the paper's figures and tables into figures/ (every nbs/figures/*.ipynb under papermill)
 .PHONY: figures
 figures: $(STAMP)
 	$(VENV)/bin/python .ci/figures.py

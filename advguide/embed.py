@@ -11,6 +11,8 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+from .core import requires
+requires("train", "torch", user=__name__)
 import torch
 from .core import atomic_path, combine_fingerprints, compute_device, data_fingerprint, part_fingerprints, precision_tag
 from .data import DatasetError, check_roots, index_rows, read_info, vector_keys

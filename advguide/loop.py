@@ -9,6 +9,8 @@ import numbers
 from dataclasses import asdict, fields, is_dataclass
 from pathlib import Path
 import numpy as np
+from .core import requires
+requires("train", "torch", "fastprogress", user=__name__)
 import torch
 from fastprogress.fastprogress import progress_bar
 from .core import atomic_path, config_key, default_device, rank_device, rank_world

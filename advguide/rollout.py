@@ -10,6 +10,8 @@ import numpy as np
 import pandas as pd
 from .sim import ACTION_DIM, FPS, PRIVILEGED, STATE_DIM, TASK_TEXT   # first: sets MUJOCO_GL for dm_control
 from .sim import AlohaEE, Progress, check_action, check_task, make_env, object_status
+from .core import requires
+requires("sim", "dm_control", user=__name__)
 from dm_control.rl import control
 from .core import atomic_dir
 from .data import SOURCES, load_chunks

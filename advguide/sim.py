@@ -7,6 +7,8 @@ from __future__ import annotations
 import os
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must be set before dm_control / mujoco load
 import numpy as np
+from .core import requires
+requires("sim", "gymnasium", "dm_control", "gym_aloha", user=__name__)
 import gymnasium as gym
 from gymnasium import spaces
 from dm_control import mujoco
