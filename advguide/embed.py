@@ -20,8 +20,8 @@ from .video import check_videos, decode_frames, video_cameras
 
 # %% auto #0
 __all__ = ['LITE0_BLOCKS', 'fingerprint', 'log', 'PixelEncoder', 'EfficientNetLite0Encoder', 'SmolVLMEncoder', 'camera_keys',
-           'chunk_frames', 'ChunkFeatures', 'clean_orphans', 'save_npy', 'chunk_features', 'policy_fingerprint',
-           'PolicyEncoder', 'BlobEncoder', 'chunk_obs']
+           'chunk_frames', 'ChunkFeatures', 'clean_orphans', 'save_npy', 'encode_frames', 'chunk_features',
+           'policy_fingerprint', 'PolicyEncoder', 'BlobEncoder', 'chunk_obs']
 
 # %% ../nbs/02_embed.ipynb #daac2cc4
 class PixelEncoder:
@@ -249,6 +249,25 @@ def _check_table(roots: list, table: pd.DataFrame) -> list:
                                "rebuild the table with load_chunks")
     return fps
 
+# %% ../nbs/02_embed.ipynb #1d73484c
+def encode_frames(root,  # the dataset
+                  index: np.ndarray,  # global frame indices to embed
+                  camera: str,  # the camera feature
+                  encoder,  # an encoder with .dim and .encode(images)
+                  block: int = 512,  # frames decoded and encoded at a time: memory holds one block of images
+                  tick=None):  # called with the number of frames done after each block (progress)
+    "Embeddings (N, dim) of `camera` at frame `index`, decoded and encoded `block` frames at a time."
+    if isinstance(block, bool) or not isinstance(block, int) or block < 1: raise ValueError(f"block must be an integer >= 1, got {block!r}")
+    out = np.empty((len(index), encoder.dim), np.float32)
+    for s in range(0, len(index), block):
+        e = np.asarray(encoder.encode(chunk_frames(root, index[s:s + block], camera)))
+        if e.shape != (len(index[s:s + block]), encoder.dim):
+            raise ValueError(f"encoder {getattr(encoder, 'name', encoder)!r} gave embeddings of shape {e.shape} for "
+                             f"{len(index[s:s + block])} images; its .dim says {encoder.dim}")
+        out[s:s + block] = e
+        if tick is not None: tick(min(s + block, len(index)))
+    return out
+
 # %% ../nbs/02_embed.ipynb #b3f63c87
 def _features_of(root, table, encoder, cameras, C, cache_dir, fp, state_key, action_key, display):
     "ChunkFeatures of the rows of one dataset."
@@ -263,11 +282,13 @@ def _features_of(root, table, encoder, cameras, C, cache_dir, fp, state_key, act
     key = None
     if cache_dir is not None and cams:
         key = f"{fp or data_fingerprint(root)}-{hashlib.sha256(idx.tobytes()).hexdigest()[:12]}-{encoder.name}"
-    embs = []
-    for cam in progress_bar(cams) if display else cams:
+    embs, n = [], len(idx)
+    bar = progress_bar(range(n * len(cams)), display=display and n * len(cams) > 0, leave=False)   # frames, all cameras
+    bar.update(0)
+    for j, cam in enumerate(cams):
         path = Path(cache_dir) / f"{key}-{cam}.npy" if key is not None else None
-        make = lambda: encoder.encode(chunk_frames(root, idx, cam)).astype(np.float32)
-        embs.append(_cached(path, make, (len(idx), encoder.dim)))
+        make = lambda: encode_frames(root, idx, cam, encoder, tick=lambda k: bar.update(j * n + k))
+        embs.append(_cached(path, make, (n, encoder.dim)))
     st, ac, mask = _state_actions(root, table, C, sk, ak)
     images = np.stack(embs, 1) if embs else np.zeros((len(idx), 0, encoder.dim), np.float32)
     return ChunkFeatures(images, st, ac, mask, cams)
@@ -280,6 +301,7 @@ def chunk_features(root,  # the dataset(s) the table was built from: one root, o
                    cache_dir=None,  # folder for cached embeddings (None: no cache)
                    state_key: str | None = None,  # None: `observation.state`, else the only state vector (`vector_keys`)
                    action_key: str | None = None,  # None: `action`, else the only action vector
+                   progress: bool = True,  # show a progress bar over the frames embedded
                   ) -> ChunkFeatures:
     "Per-chunk camera embeddings (cached), state and action chunks, aligned with `table`."
     encoder = encoder or PixelEncoder(8)
@@ -289,7 +311,7 @@ def chunk_features(root,  # the dataset(s) the table was built from: one root, o
     if cache_dir is not None: clean_orphans(cache_dir)
     C = int(table.attrs.get("chunk_len", table.n_frames.max()))
     d = table["dataset"].to_numpy() if "dataset" in table else np.zeros(len(table), int)
-    parts = [_features_of(r, table[d == i], encoder, cameras, C, cache_dir, fps[i], state_key, action_key, len(table) > 5000)
+    parts = [_features_of(r, table[d == i], encoder, cameras, C, cache_dir, fps[i], state_key, action_key, progress)
              for i, r in enumerate(roots)]
     if len({tuple(p.cameras) for p in parts}) > 1:
         raise DatasetError(f"the datasets have different cameras {[p.cameras for p in parts]}; name shared ones with cameras=")

@@ -25,11 +25,15 @@ def test_smolvlm_encoder_on_tiny_checkpoint(tmp_path):
 def test_chunk_features_rejects_nan_embeddings(tmp_path):
     from advguide.data import example_root
     from advguide.synth import load_synth
-    class Bad(PixelEncoder):
-        name = "bad"
+    class Bad:
+        name, dim = "bad", 3
         def encode(self, images): return np.full((len(images), 3), np.nan, np.float32)
     tab = load_synth(example_root()).iloc[:5]
     with pytest.raises(ValueError, match="NaN"): chunk_features(example_root(), tab, Bad())
+    class Wide(Bad):
+        def encode(self, images): return np.zeros((len(images), 4), np.float32)
+    with pytest.raises(ValueError, match=r"encoder 'bad' gave embeddings of shape \(5, 4\) for 5 images; its .dim says 3"):
+        chunk_features(example_root(), tab, Wide())
 
 def test_chunk_frames_match_lerobot_decoding():
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
