@@ -297,12 +297,15 @@ def contrast_table(trials: pd.DataFrame,  # validated trial records
 
 # %% ../nbs/10_trials.ipynb #63f512ce
 def holm(p) -> np.ndarray:
-    "Holm-adjusted p-values of a family (statsmodels `multipletests(method='holm')`)."
-    from statsmodels.stats.multitest import multipletests
+    "Holm-adjusted p-values of a family (statsmodels `multipletests(method='holm')`, without its `gc.collect` per call)."
     p = np.asarray(p, dtype=np.float64)
     if p.ndim != 1 or not len(p) or not np.isfinite(p).all() or ((p < 0) | (p > 1)).any():
         raise ValueError(f"p-values must be a non-empty 1-D array in [0, 1], got {p!r}")
-    return multipletests(p, method="holm")[1]
+    order = np.argsort(p, kind="stable")
+    adj = np.minimum(1.0, np.maximum.accumulate((len(p) - np.arange(len(p))) * p[order]))
+    out = np.empty_like(adj)
+    out[order] = adj
+    return out
 
 # %% ../nbs/10_trials.ipynb #af3b8bd2
 def exact_tests(trials: pd.DataFrame,  # validated trial records
@@ -326,6 +329,21 @@ def exact_tests(trials: pd.DataFrame,  # validated trial records
     return out.assign(p_holm=holm(out.p), test=test)
 
 # %% ../nbs/10_trials.ipynb #5adf0beb
+def _separated(X: np.ndarray, y: np.ndarray) -> np.ndarray:
+    "Rows of `X` in the cells that (quasi-)separation sends to probability 0 or 1 (Konis 2007: one linear program)."
+    from scipy.optimize import linprog
+    cells, inv = np.unique(X, axis=0, return_inverse=True)
+    k, n = np.bincount(inv.ravel(), weights=y), np.bincount(inv.ravel())
+    ext = (k == 0) | (k == n)
+    if not ext.any(): return np.zeros(len(X), bool)
+    A = np.where(k[ext] == n[ext], 1.0, -1.0)[:, None] * cells[ext]     # A d >= 0: pushes each extreme cell outward
+    mixed = cells[~ext]
+    res = linprog(-A.sum(0), A_ub=-A, b_ub=np.zeros(len(A)), A_eq=mixed if len(mixed) else None,
+                  b_eq=np.zeros(len(mixed)) if len(mixed) else None, bounds=(-1, 1), method="highs")
+    pushed = np.zeros(len(cells), bool)
+    pushed[np.flatnonzero(ext)] = A @ res.x > 1e-7
+    return pushed[inv.ravel()]
+
 def _design(trials: pd.DataFrame) -> tuple[np.ndarray, dict]:
     "Intercept + task dummies + condition dummies (first task and condition as reference); column of each condition."
     tasks, conds = _order(trials.task, TASKS), _order(trials.condition, CONDITIONS)
@@ -335,33 +353,55 @@ def _design(trials: pd.DataFrame) -> tuple[np.ndarray, dict]:
             if s.all() or not s.any():
                 raise ValueError(f"{col} {v!r}: every trial has success={bool(s.iloc[0])}; "
                                  "the logistic model cannot estimate it (use exact_tests)")
-    X = np.column_stack([np.ones(len(trials))] + [trials.task == t for t in tasks[1:]] + [trials.condition == c for c in conds[1:]]).astype(float)
+    X = np.column_stack([np.ones(len(trials))] + [trials.task == t for t in tasks[1:]]
+                        + [trials.condition == c for c in conds[1:]]).astype(float)
+    sep = _separated(X, trials.success.to_numpy(float))
+    if sep.any():
+        g = trials[sep].groupby(["task", "condition"], sort=False).success.agg(["sum", "size"])
+        cells = ", ".join(f"{_py(i)} {int(r['sum'])}/{int(r['size'])}" for i, r in g.iterrows())
+        raise ValueError(f"success: the task × condition cells {cells} separate the outcome (the logistic model's estimates "
+                         "diverge); use exact_tests for these contrasts, or leave those cells out")
     return X, {c: len(tasks) + i - 1 if i else None for i, c in enumerate(conds)}
 
 # %% ../nbs/10_trials.ipynb #e55e9ea9
+def _clusters(trials: pd.DataFrame, cluster) -> tuple[np.ndarray | None, tuple]:
+    "Cluster ids for the robust SEs (None: model-based) and the columns that define them."
+    if cluster == "auto": cols = ("task", "init_id") if "init_id" in trials.columns else None
+    else: cols = None if cluster is None else (cluster,) if isinstance(cluster, str) else tuple(cluster)
+    if cols is None: return None, ()
+    for c in cols:
+        if c not in trials.columns: raise ValueError(f"cluster: no column {c!r} in the trial records")
+    g = trials.groupby(list(cols), sort=False).ngroup().to_numpy()
+    name = repr(cols[0]) if len(cols) == 1 else repr(cols)
+    if g.max() + 1 < 10:
+        raise ValueError(f"cluster: {name} gives {g.max() + 1} clusters; cluster-robust SEs need at least 10 (with fewer "
+                         "they reject a true null too often): cluster by the pairing unit, cluster=('task', 'init_id'), "
+                         "or pass cluster=None for model-based SEs")
+    return g, cols
+
 def success_glm(trials: pd.DataFrame,  # validated trial records
                 pairs=None,  # (a, b) contrasts; None: the `CONTRASTS` present
-                cluster="auto",  # "auto": by `block` when that column exists; a column name; None: model-based SEs
+                cluster="auto",  # "auto": by (task, init_id) when `init_id` exists; column name(s); None: model-based SEs
                 level: float = 0.95,  # confidence level
                ) -> pd.DataFrame:
     "Logistic model of success with task fixed effects: odds ratio of each contrast with Wald CI, p-value and Holm."
     import statsmodels.api as sm
-    from scipy.stats import norm
+    from scipy.stats import norm, t
     pairs, (X, col) = _pairs(trials, pairs), _design(trials)
-    cl = ("block" if "block" in trials.columns else None) if cluster == "auto" else cluster
-    if cl is not None and (cl not in trials.columns or trials[cl].nunique() < 2):
-        raise ValueError(f"cluster: need a column {cl!r} with at least 2 distinct values")
-    kw = {} if cl is None else dict(cov_type="cluster", cov_kwds={"groups": pd.factorize(trials[cl])[0]})
+    g, cols = _clusters(trials, cluster)
+    kw = {} if g is None else dict(cov_type="cluster", cov_kwds={"groups": g})
     res = sm.GLM(trials.success.to_numpy(float), X, family=sm.families.Binomial()).fit(**kw)
-    beta, cov, z, rows = np.asarray(res.params), np.asarray(res.cov_params()), norm.ppf((1 + level) / 2), []
+    ref = norm if g is None else t(int(g.max()))
+    beta, cov, q, rows = np.asarray(res.params), np.asarray(res.cov_params()), ref.ppf((1 + level) / 2), []
     for a, b in pairs:
         L = np.zeros(len(beta))
         if col[a] is not None: L[col[a]] += 1.0
         if col[b] is not None: L[col[b]] -= 1.0
         est, se = float(L @ beta), float(np.sqrt(L @ cov @ L))
-        rows.append(dict(contrast=f"{a} − {b}", a=a, b=b, log_or=est, se=se, odds_ratio=np.exp(est), or_low=np.exp(est - z * se),
-                         or_high=np.exp(est + z * se), p=float(2 * norm.sf(abs(est) / se))))
-    se_kind = "model-based" if cl is None else f"cluster-robust by {cl} ({trials[cl].nunique()} clusters)"
+        rows.append(dict(contrast=f"{a} − {b}", a=a, b=b, log_or=est, se=se, odds_ratio=np.exp(est), or_low=np.exp(est - q * se),
+                         or_high=np.exp(est + q * se), p=float(2 * ref.sf(abs(est) / se))))
+    name = repr(cols[0]) if len(cols) == 1 else repr(cols)
+    se_kind = "model-based" if g is None else f"cluster-robust by {name} ({g.max() + 1} clusters), t({g.max()}) reference"
     return pd.DataFrame(rows).pipe(lambda d: d.assign(p_holm=holm(d.p), se_kind=se_kind))
 
 # %% ../nbs/10_trials.ipynb #3b10f1c1

@@ -174,8 +174,8 @@ def test_glm_odds_ratio_above_one_for_the_better_condition():
     sim = simulate_trials({"DAgger": 0.75, "Weight": 0.92}, n_init=40, difficulty=0.5, seed=8)     # success about 0.3 vs 0.7
     g = success_glm(sim, pairs=[("Weight", "DAgger")])
     assert g.odds_ratio.iloc[0] > 1 and g.or_low.iloc[0] > 1 and g.p.iloc[0] < 0.01
-    assert g.se_kind.iloc[0] == "cluster-robust by block (4 clusters)"
-    m = success_glm(sim.drop(columns="block"), pairs=[("Weight", "DAgger")])
+    assert g.se_kind.iloc[0] == "cluster-robust by ('task', 'init_id') (160 clusters), t(159) reference"
+    m = success_glm(sim.drop(columns="init_id"), pairs=[("Weight", "DAgger")])
     assert m.se_kind.iloc[0] == "model-based" and m.log_or.iloc[0] == pytest.approx(g.log_or.iloc[0])
     # no condition effect: the interval covers 1
     null = simulate_trials({"DAgger": 0.85, "Weight": 0.85}, n_init=40, seed=9)
@@ -204,3 +204,63 @@ def test_import_does_not_pull_torch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd="/")
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "False", "False"]
+
+# ---------- (8) issue 18: the logistic model's clusters and separation ----------
+
+def null_replicates(reps: int, seed: int = 0) -> list:
+    "`reps` null data sets of `simulate_trials`' default design (4 tasks, 20 paired initial conditions, 4 blocks), made in one call."
+    tasks = tuple(f"{r}:{t}" for r in range(reps) for t in TASKS)          # tasks are independent: one call, split by replicate
+    sim = simulate_trials({"DAgger": 0.85, "Weight": 0.85}, tasks=tasks, seed=seed)
+    rep = sim.task.str.split(":").str[0].astype(int)
+    return [d.assign(task=d.task.str.split(":").str[1]) for _, d in sim.groupby(rep)]
+
+def test_glm_rejects_a_true_null_at_its_nominal_level():
+    # issue 18: clustering by the 4 schedule blocks rejected this null 15 % of the time at 5 % (the issue measured
+    # 11.5 %). Clustered by the pairing unit (task, init_id: 80 clusters) with a t(79) reference, 300 replicates must
+    # reject within the central 99 % binomial range of a 5 % test: 6..25 of 300 (this seed: 11; by block: 39).
+    rej = [success_glm(d, pairs=[("Weight", "DAgger")]).p.iloc[0] < 0.05 for d in null_replicates(300)]
+    lo, hi = stats.binom.interval(0.99, 300, 0.05)
+    assert lo <= sum(rej) <= hi, sum(rej)
+    g = success_glm(null_replicates(1)[0], pairs=[("Weight", "DAgger")])
+    assert g.se_kind.iloc[0] == "cluster-robust by ('task', 'init_id') (80 clusters), t(79) reference"
+
+def test_glm_refuses_fewer_than_10_clusters():
+    sim = simulate_trials({"DAgger": 0.8, "Weight": 0.9}, seed=1)
+    with pytest.raises(ValueError, match=r"cluster: 'block' gives 4 clusters.*at least 10.*cluster=\('task', 'init_id'\)"):
+        success_glm(sim, cluster="block")
+
+def test_glm_cluster_se_and_p_match_statsmodels_t_reference():
+    import statsmodels.api as sm
+    sim = simulate_trials({"DAgger": 0.75, "Weight": 0.92}, n_init=15, seed=5)
+    g = success_glm(sim, pairs=[("Weight", "DAgger")])
+    X = np.column_stack([np.ones(len(sim))] + [sim.task == t for t in TASKS[1:]] + [sim.condition == "Weight"]).astype(float)
+    grp = sim.groupby(["task", "init_id"]).ngroup().to_numpy()
+    r = sm.GLM(sim.success.to_numpy(float), X, family=sm.families.Binomial()).fit(cov_type="cluster", cov_kwds={"groups": grp})
+    assert g.log_or.iloc[0] == pytest.approx(r.params[-1]) and g.se.iloc[0] == pytest.approx(r.bse[-1])
+    assert g.p.iloc[0] == pytest.approx(2 * stats.t.sf(abs(r.params[-1] / r.bse[-1]), 59))
+    lo = np.exp(r.params[-1] - stats.t.ppf(0.975, 59) * r.bse[-1])
+    assert g.or_low.iloc[0] == pytest.approx(lo)
+
+def separated_cells():
+    "2 tasks x 2 conditions, 20 trials each: SFT Init 0/20 on PhoneE, Weight 20/20 on Box, the other two cells 10/20."
+    k = {("PhoneE", "SFT Init"): 0, ("PhoneE", "Weight"): 10, ("Box", "SFT Init"): 10, ("Box", "Weight"): 20}
+    rows = [dict(task=t, condition=c, trial=i + 1, success=i < n) for (t, c), n in k.items() for i in range(20)]
+    return load_trials(pd.DataFrame(rows), success_only=True)
+
+def test_glm_refuses_a_separated_task_condition_cell():
+    # issue 18: every task and every condition has both outcomes, so the one-at-a-time check let this through and
+    # statsmodels returned a log-odds near 24 with an SE in the thousands (a RuntimeWarning at most)
+    with pytest.raises(ValueError, match=r"\('PhoneE', 'SFT Init'\) 0/20.*\('Box', 'Weight'\) 20/20.*exact_tests"):
+        success_glm(separated_cells(), cluster=None)
+    # one extreme cell on a full grid does not separate an additive model: Table III (SFT Init 0/20 on PhoneH and
+    # Printer) still fits, with finite odds ratios
+    g = success_glm(reconstruct_table3())
+    assert np.isfinite(g.se).all() and (g.se < 5).all()
+
+def test_holm_matches_statsmodels():
+    from statsmodels.stats.multitest import multipletests
+    rng = np.random.default_rng(3)
+    for m in (1, 2, 5, 24):
+        p = np.r_[rng.random(m - 1) ** 2, 0.5][:m]
+        assert holm(p) == pytest.approx(multipletests(p, method="holm")[1])
+    assert holm([0.01, 0.01, 0.04]) == pytest.approx([0.03, 0.03, 0.04])
