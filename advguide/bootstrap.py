@@ -4,6 +4,7 @@
 
 # %% ../nbs/05a_bootstrap.ipynb #b88b2315
 from __future__ import annotations
+import warnings
 from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr, ndtri
@@ -43,13 +44,25 @@ def _resampled_means(x: np.ndarray, n_boot: int, rng: np.random.Generator, max_d
     return x[idx].mean(axis=1)
 
 # %% ../nbs/05a_bootstrap.ipynb #c56c63e2
-def bca_interval(boot: np.ndarray, stat: float, jack: np.ndarray, level: float = 0.95) -> tuple[float, float]:
+def _acceleration(jack: np.ndarray, groups=None) -> float:
+    "BCa acceleration from jackknife values, each sample (`groups`) jackknifed on its own; 1-unit samples add nothing."
+    g = np.zeros(len(jack), np.intp) if groups is None else np.asarray(groups)
+    _, g = np.unique(g, return_inverse=True)
+    n = np.bincount(g).astype(np.float64)
+    u = (n[g] - 1) * (np.bincount(g, weights=jack)[g] / n[g] - jack)
+    num, den = (u ** 3 / n[g] ** 3).sum(), (u ** 2 / n[g] ** 2).sum()
+    return float(num / (6 * den ** 1.5)) if den > 0 else 0.0
+
+def bca_interval(boot: np.ndarray,  # resampled statistics
+                 stat: float,  # the statistic on the original sample
+                 jack: np.ndarray,  # jackknife (leave-one-unit-out) values of the statistic
+                 level: float = 0.95,  # confidence level
+                 groups=None,  # sample of each jackknife value (strata resampled independently); None: one sample
+                ) -> tuple[float, float]:
     "BCa interval from resampled statistics `boot`, the observed `stat` and jackknife values `jack`."
     p = (np.count_nonzero(boot < stat) + np.count_nonzero(boot <= stat)) / (2 * len(boot))
     z0 = ndtri(np.clip(p, 1 / (2 * len(boot)), 1 - 1 / (2 * len(boot))))
-    d = jack.mean() - jack
-    den = 6 * (d @ d) ** 1.5
-    a = (d ** 3).sum() / den if den > 0 else 0.0
+    a = _acceleration(np.asarray(jack, np.float64), groups)
     za = ndtri(np.array([(1 - level) / 2, (1 + level) / 2]))
     q = ndtr(z0 + (z0 + za) / (1 - a * (z0 + za)))
     lo, hi = np.quantile(boot, q)
@@ -64,14 +77,14 @@ def _groups_of(labels, n: int, name: str) -> tuple[np.ndarray, int]:
     return g.ravel(), int(g.max()) + 1 if n else 0
 
 def _stratified(x, g, G, n_boot, rng):
-    "Resampled statistics and jackknife values of the mean of stratum means."
+    "Resampled statistics and jackknife values of the mean of stratum means (a 1-unit stratum: constant, no jackknife term)."
     boot, jack, stat = np.zeros(n_boot), np.empty(len(x)), 0.0
     for k in range(G):
         xi = x[g == k]
         nk = len(xi)
-        boot += _resampled_means(xi, n_boot, rng) / G
+        boot += (_resampled_means(xi, n_boot, rng) if nk > 1 else np.full(n_boot, xi[0])) / G
         stat += xi.mean() / G
-        jack[g == k] = (xi.sum() - xi) / max(nk - 1, 1) / G - xi.mean() / G   # change of this stratum's term
+        jack[g == k] = ((xi.sum() - xi) / (nk - 1) - xi.mean()) / G if nk > 1 else 0.0   # change of this stratum's term
     return stat, boot, jack + stat
 
 def _clustered(x, g, G, n_boot, rng):
@@ -80,13 +93,23 @@ def _clustered(x, g, G, n_boot, rng):
     draws = rng.multinomial(G, np.full(G, 1 / G), size=n_boot)
     return s.sum() / m.sum(), (draws @ s) / np.maximum(draws @ m, 1), (s.sum() - s) / np.maximum(m.sum() - m, 1)
 
+def _clustered_strata(x, g, G, h, H, n_boot, rng):
+    "Resampled statistics and jackknife values of the mean of stratum means when whole clusters are resampled."
+    S, M = np.zeros((G, H)), np.zeros((G, H))
+    np.add.at(S, (g, h), x)
+    np.add.at(M, (g, h), 1.0)
+    def stat_of(s, m):                                      # (..., H) sums and counts -> mean of the strata present
+        with np.errstate(invalid="ignore", divide="ignore"): return np.nanmean(np.where(m > 0, s / m, np.nan), axis=-1)
+    draws = rng.multinomial(G, np.full(G, 1 / G), size=n_boot)
+    return float(stat_of(S.sum(0), M.sum(0))), stat_of(draws @ S, draws @ M), stat_of(S.sum(0) - S, M.sum(0) - M)
+
 # %% ../nbs/05a_bootstrap.ipynb #42a34b68
 def bootstrap_mean(x,  # per-unit scores (events, pairs, trials)
                    n_boot: int = 10_000,  # resamples
                    level: float = 0.95,  # confidence level
                    method: str = "bca",  # which interval goes to low/high: "bca" or "percentile"
                    strata=None,  # per-unit stratum labels: resample within strata, statistic = mean of stratum means
-                   cluster=None,  # per-unit cluster labels (e.g. episode): resample whole clusters
+                   cluster=None,  # per-unit cluster labels (e.g. episode): resample whole clusters (with strata: keep that statistic)
                    seed: int = 0,  # seed of the resampling
                   ) -> CI:
     "Bootstrap CI (percentile and BCa) of a mean, with i.i.d., stratified or clustered resampling."
@@ -97,12 +120,22 @@ def bootstrap_mean(x,  # per-unit scores (events, pairs, trials)
     if not 0 < level < 1: raise ValueError(f"level must be in (0, 1), got {level!r}")
     if isinstance(n_boot, bool) or not isinstance(n_boot, (int, np.integer)) or n_boot < 1:
         raise ValueError(f"n_boot must be a whole number >= 1 (bootstrap resamples), got {n_boot!r}")
-    if strata is not None and cluster is not None: raise ValueError("give strata= or cluster=, not both")
-    rng, n = np.random.default_rng(seed), len(x)
-    if strata is not None:
+    rng, n, groups = np.random.default_rng(seed), len(x), None
+    if strata is not None and cluster is not None:
+        g, G = _groups_of(cluster, n, "cluster")
+        h, H = _groups_of(strata, n, "strata")
+        if G < 2: raise ValueError("cluster resampling needs at least 2 clusters")
+        stat, boot, jack = _clustered_strata(x, g, G, h, H, n_boot, rng)
+        what = "clusters (statistic: mean of stratum means)"
+    elif strata is not None:
         g, G = _groups_of(strata, n, "strata")
+        one = np.flatnonzero(np.bincount(g) == 1)
+        if len(one):
+            lab = np.unique(np.asarray(strata))[one]
+            warnings.warn(f"bootstrap_mean: stratum {', '.join(map(str, lab[:5]))} holds a single unit: it enters the statistic as a "
+                          "constant (no resampling variance, no jackknife term)")
         stat, boot, jack = _stratified(x, g, G, n_boot, rng)
-        what = "units within strata"
+        what, groups = "units within strata", g
     elif cluster is not None:
         g, G = _groups_of(cluster, n, "cluster")
         if G < 2: raise ValueError("cluster resampling needs at least 2 clusters")
@@ -112,6 +145,6 @@ def bootstrap_mean(x,  # per-unit scores (events, pairs, trials)
         stat, boot, jack, what = x.mean(), _resampled_means(x, n_boot, rng), (x.sum() - x) / (n - 1), "iid units"
     alpha = (1 - level) / 2
     pct = tuple(float(v) for v in np.quantile(boot, [alpha, 1 - alpha]))
-    bca = bca_interval(boot, stat, jack, level)
+    bca = bca_interval(boot, stat, jack, level, groups)
     lo, hi = bca if method == "bca" else pct
     return CI(float(stat), lo, hi, method, pct, bca, level, n_boot, what, n, seed)

@@ -8,6 +8,8 @@ from advguide.advantage import nstep_td, mc_returns, q_minus_v
 from advguide.calibrate import Calibrator, value_bins
 from advguide.weights import advantage_weights, filter_weights, dagger_weights, weighted_loss, effective_sample_size
 from advguide.diagnostics import eta_squared
+from advguide.bootstrap import bootstrap_mean
+from scipy import stats
 
 # ---------- references: loops written straight from the equations ----------
 
@@ -237,3 +239,29 @@ def test_weights_import_without_torch():
     code = "import sys, advguide.weights; assert 'torch' not in sys.modules, 'advguide.weights imported torch'"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
+
+# ---------- bootstrap: singleton strata and strata within clusters (issue 18) ----------
+
+def _scipy_strata_bca(parts, const, n_boot=20000):
+    "scipy's BCa of the mean of stratum means, strata `parts` (each >= 2 units) plus constant stratum means `const`."
+    G = len(parts) + len(const)
+    f = lambda *a, axis=-1: (sum(v.mean(axis) for v in a) + sum(const)) / G
+    return stats.bootstrap(tuple(parts), f, method="BCa", n_resamples=n_boot, random_state=1, vectorized=True).confidence_interval
+
+def test_stratified_bca_matches_scipy_with_unequal_strata():
+    rng = np.random.default_rng(0)
+    x1, x2, x3 = rng.exponential(1, 8), rng.exponential(1, 25), rng.exponential(2, 60)
+    c = bootstrap_mean(np.r_[x1, x2, x3], 20000, strata=np.repeat([0, 1, 2], [8, 25, 60]), seed=1)
+    ref = _scipy_strata_bca([x1, x2, x3], [])
+    assert c.bca == pytest.approx((ref.low, ref.high), abs=0.02)
+
+def test_singleton_stratum_gets_no_jackknife_term():
+    # issue 18: the singleton's leave-one-out gave it a jackknife value and a spurious acceleration: BCa
+    # [2.270, 2.953] against scipy's [2.244, 2.853] (scipy refuses a 1-unit sample; here it enters as a constant)
+    rng = np.random.default_rng(0)
+    x1, x2 = rng.exponential(1, 15), rng.exponential(1, 25)
+    with pytest.warns(UserWarning, match="stratum 2.0 holds a single unit"):
+        c = bootstrap_mean(np.r_[x1, x2, 5.0], 20000, strata=np.r_[np.zeros(15), np.ones(25), 2], seed=1)
+    ref = _scipy_strata_bca([x1, x2], [5.0])
+    assert c.stat == pytest.approx((x1.mean() + x2.mean() + 5) / 3)
+    assert c.bca == pytest.approx((ref.low, ref.high), abs=0.02)

@@ -215,7 +215,7 @@ def null_replicates(reps: int, seed: int = 0) -> list:
     return [d.assign(task=d.task.str.split(":").str[1]) for _, d in sim.groupby(rep)]
 
 def test_glm_rejects_a_true_null_at_its_nominal_level():
-    # issue 18: clustering by the 4 schedule blocks rejected this null 15 % of the time at 5 % (the issue measured
+    # issue 18: clustering by the 4 schedule blocks rejected this null 13 % of the time at 5 % (the issue measured
     # 11.5 %). Clustered by the pairing unit (task, init_id: 80 clusters) with a t(79) reference, 300 replicates must
     # reject within the central 99 % binomial range of a 5 % test: 6..25 of 300 (this seed: 11; by block: 39).
     rej = [success_glm(d, pairs=[("Weight", "DAgger")]).p.iloc[0] < 0.05 for d in null_replicates(300)]
