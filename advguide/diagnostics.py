@@ -8,12 +8,13 @@ import warnings
 from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
+from .advantage import construct
 from .bootstrap import CI, bootstrap_mean
 from .core import as_1d
 
 # %% auto #0
 __all__ = ['Diagnostic', 'check_boot', 'takeover_events', 'r_int', 'segment_windows', 'segment_means', 'r_prog', 'eta_squared',
-           'gt_labels', 'gt_auc', 'diagnostic_row', 'screen']
+           'eta_squared_ci', 'gt_labels', 'gt_auc', 'diagnostic_row', 'screen', 'horizon_sweep']
 
 # %% ../nbs/06_diagnostics.ipynb #0ce68260
 @dataclass
@@ -54,19 +55,43 @@ def check_boot(n_boot, level: float = 0.95):
     if isinstance(level, (str, bytes)) or not 0 < level < 1: raise ValueError(f"level must be in (0, 1), got {level!r}")
 
 # %% ../nbs/06_diagnostics.ipynb #718a612e
-def takeover_events(table: pd.DataFrame) -> pd.DataFrame:
-    "Takeover events of a chunk table: episode, first takeover row, takeover/policy run lengths, window length w."
+def _run_ending(flag: np.ndarray, ep: np.ndarray) -> np.ndarray:
+    "Length of the run of True ending at each row, within its episode (0 where False)."
+    idx = np.arange(len(flag))
+    first = np.maximum.accumulate(np.where(np.r_[True, ep[1:] != ep[:-1]], idx, 0))
+    last_false = np.maximum.accumulate(np.where(flag, -1, idx))
+    return np.where(flag, idx - np.maximum(last_false, first - 1), 0)
+
+def _policy_rule(table: pd.DataFrame, policy: str) -> str:
+    "The policy-chunk rule in force: 'clean' (no human frame) or 'label' (the `human` column)."
+    if policy not in ("auto", "clean", "label"): raise ValueError(f"policy must be 'auto', 'clean' or 'label', got {policy!r}")
+    if policy == "auto": return "clean" if "human_frac" in table.columns else "label"
+    if policy == "clean" and "human_frac" not in table.columns:
+        raise ValueError("policy='clean' needs the per-chunk column 'human_frac' (advguide.data.load_chunks writes it); "
+                         "add it, or pass policy='label' to use the `human` labels")
+    return policy
+
+def takeover_events(table: pd.DataFrame,  # the chunk table (episode, human, source; human_frac for policy="clean")
+                    policy: str = "auto",  # policy chunks: "clean" (no human frame), "label" (not `human`), "auto"
+                   ) -> pd.DataFrame:
+    "Takeover events: episode, first takeover row, takeover/policy run lengths, gap (mixed chunks), window length w."
     for c in ("episode", "human", "source"):
         if c not in table.columns: raise ValueError(f"table: missing column {c!r}")
     _check_order(table)
+    rule = _policy_rule(table, policy)
     ep, h = table.episode.to_numpy(), table.human.to_numpy(bool)
+    mixed = ~h & (table.human_frac.to_numpy(np.float64) > 0) if rule == "clean" else np.zeros(len(h), bool)
     new = np.r_[True, (ep[1:] != ep[:-1]) | (h[1:] != h[:-1])]
     start = np.flatnonzero(new)
     length = np.diff(np.r_[start, len(ep)])
-    same_prev = np.r_[False, ep[start[1:]] == ep[start[:-1]]]
-    prev_len = np.where(same_prev, np.r_[0, length[:-1]], 0)
-    ev = h[start] & (table.source.to_numpy()[start] != "demo")
-    out = pd.DataFrame({"episode": ep[start], "row": start, "takeover_len": length, "policy_len": prev_len})[ev]
+    start, length = start[h[start]], length[h[start]]
+    clean, gaps = _run_ending(~h & ~mixed, ep), _run_ending(mixed, ep)
+    prev = np.maximum(start - 1, 0)
+    gap = np.where((start > 0) & (ep[prev] == ep[start]), gaps[prev], 0)
+    last = start - gap - 1
+    policy_len = np.where((last >= 0) & (ep[np.maximum(last, 0)] == ep[start]), clean[np.maximum(last, 0)], 0)
+    out = pd.DataFrame({"episode": ep[start], "row": start, "takeover_len": length, "policy_len": policy_len, "gap": gap})
+    out = out[table.source.to_numpy()[start] != "demo"]
     out["w"] = np.minimum(out.takeover_len, out.policy_len)
     return out.reset_index(drop=True)
 
@@ -82,22 +107,23 @@ def r_int(adv,  # advantage per chunk-table row
           n_boot: int = 10_000, level: float = 0.95, seed: int = 0,  # bootstrap settings
           cluster: bool = False,  # resample episodes instead of events
           method: str = "bca",  # CI method for `ci.low/high`
+          policy: str = "auto",  # policy chunks: "clean" (no human frame), "label" (not `human`), "auto" (clean with human_frac)
          ) -> Diagnostic:
     "R_int: fraction of takeover events whose takeover window has the higher mean advantage."
     a = as_1d("adv", adv, len(table), dtype=np.float64, of="the chunk table has")
     if ci: check_boot(n_boot, level)
-    ev = takeover_events(table)
+    ev, rule = takeover_events(table, policy), _policy_rule(table, policy)
     skipped = int((ev.w == 0).sum())
     ev = ev[ev.w > 0].reset_index(drop=True)
     if ev.empty: raise ValueError(f"r_int: no takeover event with a preceding policy chunk ({skipped} skipped)")
-    r, w = ev.row.to_numpy(), ev.w.to_numpy()
-    ev["policy_start"] = r - w
-    ev["takeover_mean"], ev["policy_mean"] = _window_means(a, r, r + w), _window_means(a, r - w, r)
+    r, w, gap = ev.row.to_numpy(), ev.w.to_numpy(), ev.gap.to_numpy()
+    ev["policy_start"] = r - gap - w
+    ev["takeover_mean"], ev["policy_mean"] = _window_means(a, r, r + w), _window_means(a, r - gap - w, r - gap)
     ev["score"] = _score(ev.takeover_mean.to_numpy(), ev.policy_mean.to_numpy())
     c = None
     if ci and len(ev) > 1:
         c = bootstrap_mean(ev.score, n_boot, level, method, cluster=ev.episode if cluster else None, seed=seed)
-    return Diagnostic(float(ev.score.mean()), c, ev, skipped, {"events": len(ev), "skipped_w0": skipped})
+    return Diagnostic(float(ev.score.mean()), c, ev, skipped, {"events": len(ev), "skipped_w0": skipped, "policy": rule})
 
 # %% ../nbs/06_diagnostics.ipynb #92a33b8b
 def segment_windows(segments: pd.DataFrame, n_windows: int = 6) -> tuple[np.ndarray, np.ndarray]:
@@ -202,7 +228,7 @@ def r_prog(adv,  # advantage per chunk-table row
     c = None
     if ci and len(pt) > 1:
         c = bootstrap_mean(pt.score, n_boot, level, method, cluster=pt.stalled_episode if cluster else None,
-                           strata=None if cluster else pt.subtask, seed=seed)
+                           strata=pt.subtask, seed=seed)                # the mean of sub-task means, either way
     value = float(by["mean"].mean())
     return Diagnostic(value, c, pt, int(per.unmatched.sum()) + dropped,
                       {"per_subtask": per, "threshold": thr, "dropped_beyond_pct": dropped, "unmatched": int(per.unmatched.sum())})
@@ -241,6 +267,49 @@ def eta_squared(z,  # calibrated advantages, one per row
     if not details: return eta
     return {"eta2": eta, "n": int(cnt.sum()), "n_unknown": n_unknown, "n_subtasks": len(k),
             "means": pd.DataFrame({"subtask": k - 1, "n": cnt[k].astype(np.int64), "mean": sums[k] / cnt[k]})}
+
+# %% ../nbs/06_diagnostics.ipynb #2b2671f8
+def _eta_from_sums(cnt: np.ndarray, sums: np.ndarray, ss: np.ndarray) -> np.ndarray:
+    "η² from (..., K) counts and sums of centred z and the (...) total sum of squares."
+    n, tot = cnt.sum(-1), sums.sum(-1)
+    between = (sums ** 2 / np.where(cnt > 0, cnt, 1)).sum(-1) - tot ** 2 / n
+    return between / (ss - tot ** 2 / n)
+
+def eta_squared_ci(z,  # calibrated advantages, one per row
+                   subtask,  # integer sub-task id per row, -1 where unknown (left out)
+                   episode,  # episode of each row: the resampled unit
+                   n_boot: int = 2000,  # episode-bootstrap resamples
+                   n_perm: int = 2000,  # permutations of the null
+                   level: float = 0.95,  # confidence level
+                   seed: int = 0,  # seed of the resampling and the permutations
+                  ) -> dict:
+    "η² with a percentile CI over episodes and its permutation null (95th percentile, p-value)."
+    check_boot(n_boot, level)
+    check_boot(n_perm)
+    eta = eta_squared(z, subtask)
+    zz, g, _ = _groups(z, subtask)
+    e = np.asarray(episode)
+    if len(e) != len(zz): raise ValueError(f"episode has {len(e)} rows, z has {len(zz)}")
+    keep = g > 0
+    zz, g, e = zz[keep], g[keep] - 1, e[keep]
+    zc = zz - zz.mean()
+    _, ei = np.unique(e, return_inverse=True)
+    E, K = int(ei.max()) + 1, int(g.max()) + 1
+    if E < 2: raise ValueError("eta_squared_ci: the rows come from one episode; the episode bootstrap needs at least 2")
+    C, S = np.zeros((E, K)), np.zeros((E, K))
+    np.add.at(C, (ei, g), 1.0)
+    np.add.at(S, (ei, g), zc)
+    Q = np.bincount(ei, weights=zc ** 2, minlength=E)
+    rng = np.random.default_rng(seed)
+    draws = rng.multinomial(E, np.full(E, 1 / E), size=n_boot).astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"): boot = _eta_from_sums(draws @ C, draws @ S, draws @ Q)
+    boot = boot[np.isfinite(boot)]
+    cnt, ss = np.bincount(g, minlength=K).astype(np.float64), float(zc @ zc)
+    null = np.array([_eta_from_sums(cnt, np.bincount(g, weights=zc[rng.permutation(len(zc))], minlength=K), ss) for _ in range(n_perm)])
+    a = (1 - level) / 2
+    lo, hi = np.quantile(boot, [a, 1 - a])
+    return {"eta2": eta, "low": float(lo), "high": float(hi), "null95": float(np.quantile(null, 0.95)),
+            "p_perm": float((1 + np.count_nonzero(null >= eta - 1e-12)) / (1 + n_perm)), "n_boot": n_boot, "n_perm": n_perm}
 
 # %% ../nbs/06_diagnostics.ipynb #9ebc8027
 def gt_labels(table: pd.DataFrame) -> np.ndarray:
@@ -307,7 +376,7 @@ def screen(adv: pd.DataFrame,  # one column per construction, named "critic/adva
            seed: int = 0,  # seed of the resampling
            **base,  # more columns of every row (e.g. task="transfer")
            ) -> pd.DataFrame:
-    "Stage I: R_int, R_prog per segment set and (with ground truth) GT of every construction, one row each with its CI."
+    "Stage I: R_int (both policy rules), R_prog per segment set and GT (with ground truth) of every construction, with CIs."
     check_boot(n_boot)                                                   # else every row would be an "undefined" NaN
     emb = {k: segment_means(images.reshape(len(table), -1), s) for k, s in segments.items()}
     labels = gt_labels(table) if "completed" in table else None
@@ -316,8 +385,31 @@ def screen(adv: pd.DataFrame,  # one column per construction, named "critic/adva
         critic, advantage = col.split("/")
         x, row = adv[col].to_numpy(), dict(base, n_boot=n_boot, critic=critic, advantage=advantage)
         rows.append(diagnostic_row(row, "R_int", lambda: r_int(x, table, n_boot=n_boot, seed=seed)))
+        if "human_frac" in table.columns:                               # the label rule beside the clean one
+            rows.append(diagnostic_row(row, "R_int (label)", lambda: r_int(x, table, n_boot=n_boot, seed=seed, policy="label")))
         rows += [diagnostic_row(row, k, lambda k=k: r_prog(x, segments[k], emb[k], n_boot=n_boot, seed=seed)) for k in segments]
         if labels is not None:
             gt = gt_auc(x, labels, table.episode.to_numpy(), n_boot, seed)
             rows.append(dict(row, diagnostic="GT", ci="percentile", skipped=0, **gt))
     return pd.DataFrame(rows)
+
+# %% ../nbs/06_diagnostics.ipynb #da261ded
+def horizon_sweep(outs: dict,  # critic name -> per-chunk outputs (q, v, v_target), as `advguide.advantage.construct`
+                  table: pd.DataFrame,  # the chunk table
+                  images: np.ndarray,  # per-row camera embeddings (R_prog's matching)
+                  segments: dict,  # {diagnostic name: segments frame}, as `screen`
+                  horizons=(1, 3, 5, 10),  # n-step horizons, chunks
+                  gamma: float = 0.96,  # discount per chunk
+                  n_boot: int = 2000, seed: int = 0,  # bootstrap settings, as `screen`
+                  **base,  # more columns of every row
+                 ) -> pd.DataFrame:
+    "Stage I screening of the n-step TD constructions at each horizon n (a column `n`)."
+    hs = list(horizons)
+    if not hs or any(isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1 for n in hs):
+        raise ValueError(f"horizons must be whole numbers >= 1, got {horizons!r}")
+    parts = []
+    for n in hs:
+        adv = construct(outs, table, n=int(n), gamma=gamma)
+        cols = [c for c in adv.columns if c.endswith("/n-step TD")]
+        parts.append(screen(adv[cols], table, images, segments, n_boot=n_boot, seed=seed, **base).assign(n=int(n)))
+    return pd.concat(parts, ignore_index=True)

@@ -90,3 +90,72 @@ def test_segments_from_csv(tmp_path):
     assert s.status.tolist() == ["advancing", "advancing", "advancing", "stalled"] and s.row_start.tolist() == [0, 2, 4, 5]
     pd.DataFrame({"episode": [5], "subtask": [0], "start": [0], "end": [0], "status": ["advancing"]}).to_csv(p, index=False)
     with pytest.raises(ValueError, match="episode 5 is not in the chunk table"): segments_from_csv(p, tab)
+
+# ---------- issue 18: R_prog's clustered CI, R_int's policy window, η² CIs, the horizon sweep ----------
+
+def pairs_10_30():
+    "Sub-task 0: 10 stalled segments all below their match (scores 1); sub-task 1: 30, 18 below (mean 0.6)."
+    adv = np.r_[np.zeros(10), 1.0, np.zeros(18), np.ones(12), 0.5]
+    sub = np.r_[np.zeros(11), np.ones(31)].astype(int)
+    status = ["stalled"] * 10 + ["advancing"] + ["stalled"] * 30 + ["advancing"]
+    ep = np.r_[np.arange(10), 100, np.arange(10, 40), 101]
+    segs = pd.DataFrame({"episode": ep, "subtask": sub, "status": status, "row_start": np.arange(42), "row_end": np.arange(42)})
+    return adv, segs, np.zeros((42, 2))
+
+def test_r_prog_clustered_ci_is_around_the_mean_of_subtask_means():
+    # issue 18: the value was the mean of sub-task means (0.80) but the clustered CI's statistic the pooled mean (0.70)
+    adv, segs, emb = pairs_10_30()
+    for cluster in (False, True):
+        d = r_prog(adv, segs, emb, pct=100, cluster=cluster, n_boot=2000)
+        assert d.value == pytest.approx(0.8) and d.ci.stat == pytest.approx(0.8)
+        assert d.ci.low <= d.value <= d.ci.high and d.ci.percentile[0] <= d.value <= d.ci.percentile[1]
+
+def mid_chunk_takeover():
+    "One takeover episode: 6 policy chunks, a chunk where the expert takes over after 40 % of it, 3 human chunks."
+    frac = np.r_[np.zeros(6), 0.4, np.ones(3)]
+    return pd.DataFrame({"episode": 0, "t": np.arange(10), "source": "takeover", "human": frac >= 0.5, "human_frac": frac})
+
+def test_r_int_cuts_the_policy_window_at_the_first_human_frame():
+    tab = mid_chunk_takeover()
+    adv = np.r_[np.zeros(6), 5.0, np.ones(3)]            # the expert's frames lift the boundary chunk's advantage
+    clean, label = r_int(adv, tab, ci=False), r_int(adv, tab, ci=False, policy="label")
+    assert clean.info["policy"] == "clean" and label.info["policy"] == "label"
+    assert clean.units.policy_start.tolist() == [3] and clean.units.policy_mean.tolist() == [0.0] and clean.value == 1.0
+    assert label.units.policy_start.tolist() == [4] and label.units.policy_mean.iloc[0] == pytest.approx(5 / 3)
+    assert label.value == 0.0
+    assert clean.units.gap.tolist() == [1] and label.units.gap.tolist() == [0]
+    # a table without per-chunk human fractions has only the labels: "auto" says which rule it used
+    assert r_int(adv, tab.drop(columns="human_frac"), ci=False).info["policy"] == "label"
+    with pytest.raises(ValueError, match="human_frac"): r_int(adv, tab.drop(columns="human_frac"), ci=False, policy="clean")
+
+def test_eta_squared_ci_and_permutation_null_against_scipy():
+    from scipy import stats
+    from advguide.diagnostics import eta_squared, eta_squared_ci
+    rng = np.random.default_rng(0)
+    ep = np.repeat(np.arange(40), 25)
+    sub = np.tile(np.repeat([0, 1, 2], [8, 9, 8]), 40)
+    z0 = rng.normal(size=len(ep))
+    null = eta_squared_ci(z0, sub, ep, n_boot=1000, n_perm=1000, seed=0)
+    assert null["eta2"] == pytest.approx(eta_squared(z0, sub)) and null["low"] <= null["eta2"] <= null["high"]
+    f = lambda x, y: eta_squared(x, y.astype(int))
+    ref = stats.permutation_test((z0, sub), f, permutation_type="pairings", n_resamples=2000, random_state=0)
+    assert null["null95"] == pytest.approx(np.quantile(ref.null_distribution, 0.95), rel=0.2)
+    assert null["null95"] == pytest.approx(np.quantile([eta_squared(rng.permutation(z0), sub) for _ in range(300)], 0.95), rel=0.25)
+    z1 = z0 + 0.4 * sub                                    # a real sub-task effect clears the noise floor
+    eff = eta_squared_ci(z1, sub, ep, n_boot=1000, n_perm=500, seed=0)
+    assert eff["low"] > eff["null95"] and eff["p_perm"] < 0.01 and null["p_perm"] > 0.05
+
+def test_horizon_sweep_screens_each_n(synth):
+    from advguide.advantage import nstep_td, CONFIGS
+    from advguide.diagnostics import horizon_sweep
+    tab, segs, emb = synth
+    rng = np.random.default_rng(1)
+    outs = {c: pd.DataFrame({"q": rng.normal(size=len(tab)), "v": rng.normal(size=len(tab)), "v_target": rng.normal(size=len(tab))})
+            for c in {c for c, _ in CONFIGS}}
+    images = rng.normal(size=(len(tab), 4))
+    sw = horizon_sweep(outs, tab, images, {"R_prog": segs}, horizons=(1, 3), n_boot=50, task="t")
+    assert sorted(sw.n.unique()) == [1, 3] and set(sw.advantage) == {"n-step TD"} and (sw.task == "t").all()
+    o = outs["IQL"]
+    want = r_int(nstep_td(tab.reward, tab.done, o.v, o.v_target, tab.episode, n=3, gamma=0.96), tab, ci=False).value
+    got = sw[(sw.n == 3) & (sw.critic == "IQL") & (sw.diagnostic == "R_int")].value.iloc[0]
+    assert got == pytest.approx(want)
