@@ -229,9 +229,9 @@ def load(cls: Calibrator, path) -> Calibrator:
 # %% ../nbs/07_calibrate.ipynb #9de9465c
 def calibrate_chunks(adv: np.ndarray,  # advantage per chunk-table row
                      table: pd.DataFrame,  # the chunk table (`source`; `rel_time` for the Temporal rule)
-                     v: np.ndarray,  # the critic's V per row (the Value rule's bins)
+                     v: np.ndarray,  # the critic's target value V⁻ (`v_target`) per row: the Value rule's bins (Eq. 4)
                      rule: str,  # one of `RULES`
                     ) -> np.ndarray:
-    "Calibrated advantages under `rule` (per source; Temporal bins by relative time, Value by the critic's V)."
+    "Calibrated advantages under `rule` (per source; Temporal bins by relative time, Value by the critic's V⁻)."
     key = {"temporal": table.rel_time.to_numpy(), "value": v}.get(rule)
     return Calibrator(rule).fit_transform(adv, table.source, key)

@@ -16,7 +16,7 @@ from .critic import CriticConfig, train_critic, critic_outputs
 from .advantage import CONFIGS, construct
 from .calibrate import RULES, calibrate_chunks
 from .segment import segments_from_stages, vlm_segments, vlm_summary, VLM_COLUMNS
-from .diagnostics import eta_squared, gt_labels, screen
+from .diagnostics import eta_squared_ci, gt_labels, screen
 from .actor import ActorConfig, ActorData, Actor, train_actor, frame_samples, ActorPolicy, save_actor, load_actor
 from .trials import alignment, load_trials
 from . import expert, rollout, sim
@@ -105,9 +105,10 @@ def diagnose(task: str, table: pd.DataFrame, feats: ChunkFeatures, adv: pd.DataF
     segs = {"R_prog": segments_from_stages(table)} | ({"R_prog (VLM)": vlm} if vlm is not None else {})
     cols = [f"{c}/{a}" for c, a in CONFIGS]
     rq1 = screen(adv[cols], table, feats.images, segs, n_boot=cfg.n_boot, seed=cfg.seed, task=task)
-    ref, v = adv["/".join(REFERENCE[:2])].to_numpy(), outs["IQL"].v.to_numpy()
-    eta = [dict(calibration=r.capitalize(), task=task, eta2=eta_squared(calibrate_chunks(ref, table, v, r), table.subtask.to_numpy()))
-           for r in RULES]
+    ref, vt = adv["/".join(REFERENCE[:2])].to_numpy(), outs["IQL"].v_target.to_numpy()    # Eq. 4: bins of V⁻
+    sub, ep = table.subtask.to_numpy(), table.episode.to_numpy()
+    eta = [dict(calibration=r.capitalize(), task=task, **eta_squared_ci(calibrate_chunks(ref, table, vt, r), sub, ep, cfg.n_boot,
+                                                                         cfg.n_boot, seed=cfg.seed)) for r in RULES]
     return rq1, pd.DataFrame(eta)
 
 # %% ../nbs/13_study.ipynb #0d15f742
@@ -163,7 +164,7 @@ def condition_z(condition: str, adv: pd.DataFrame, table: pd.DataFrame, outs: di
     "The per-chunk calibrated advantages a condition trains with (None for SFT Init and DAgger)."
     if condition in ("SFT Init", "DAgger"): return None
     critic, a, rule = ABLATIONS.get(condition, REFERENCE)
-    return calibrate_chunks(adv[f"{critic}/{a}"].to_numpy(), table, outs[critic].v.to_numpy(), rule)
+    return calibrate_chunks(adv[f"{critic}/{a}"].to_numpy(), table, outs[critic].v_target.to_numpy(), rule)   # Eq. 4: V⁻
 
 def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, adv, outs, sft: Actor, log=print) -> dict:
     "Paths of the trained actors of every condition (cached)."
@@ -219,6 +220,10 @@ def ablation_rows(task: str, rq1: pd.DataFrame, eta: pd.DataFrame) -> pd.DataFra
     return pd.DataFrame(rows)
 
 # %% ../nbs/13_study.ipynb #ca93ebd3
+def _values(outs: dict) -> pd.DataFrame:
+    "Each critic's V and V⁻ per chunk ('IQL.v', 'IQL.v_target', ...): what R_int, η² and the Value rule can be recomputed from."
+    return pd.DataFrame({f"{c}.{k}": o[k].to_numpy() for c, o in outs.items() for k in ("v", "v_target")})
+
 def run_task(task: str, cfg: StudyConfig, work_dir, log=print) -> dict:
     "Every stage of one task (cached under `work_dir/task`); returns its output frames."
     w, times = Path(work_dir) / task, []
@@ -237,7 +242,7 @@ def run_task(task: str, cfg: StudyConfig, work_dir, log=print) -> dict:
         trials = stage_trials(task, cfg, w, roots, actors, log)
     keep = table[["episode", "t", "source", "human", "subtask", "completed", "success"]].assign(task=task, gt_label=gt_labels(table))
     return {"rq1": rq1, "eta2": eta, "trials": trials, "ablation": ablation_rows(task, rq1, eta),
-            "advantages": pd.concat([keep.reset_index(drop=True), adv], axis=1), "timings": pd.DataFrame(times),
+            "advantages": pd.concat([keep.reset_index(drop=True), adv, _values(outs)], axis=1), "timings": pd.DataFrame(times),
             "vlm": vlm_summary(task, vlm, table) if vlm else pd.DataFrame(columns=VLM_COLUMNS)}
 
 # %% ../nbs/13_study.ipynb #3a67f75a

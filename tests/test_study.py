@@ -28,7 +28,7 @@ def test_outputs_are_well_formed(study):
     d, res, _ = study
     rq1 = pd.read_csv(d / "out" / "rq1.csv")
     assert set(map(tuple, rq1[["critic", "advantage"]].drop_duplicates().to_numpy())) == set(CONFIGS)
-    assert set(rq1.diagnostic) == {"R_int", "R_prog", "GT"} and rq1.value.between(0, 1).all()
+    assert set(rq1.diagnostic) == {"R_int", "R_int (label)", "R_prog", "GT"} and rq1.value.between(0, 1).all()   # both R_int rules
     assert pd.read_csv(d / "out" / "vlm.csv").columns.tolist() == VLM_COLUMNS and pd.read_csv(d / "out" / "vlm.csv").empty  # VLM off
     tm = pd.read_csv(d / "out" / "timings.csv")
     assert set(tm.stage) == {"data", "critics", "diagnostics", "actors", "trials", "wall"} and (tm.run_s > 0).all()
@@ -37,6 +37,9 @@ def test_outputs_are_well_formed(study):
     assert (rq1.low[ok] <= rq1.value[ok] + 1e-12).all() and (rq1.value[ok] <= rq1.high[ok] + 1e-12).all()
     eta = pd.read_csv(d / "out" / "eta2.csv")
     assert sorted(eta.calibration) == ["Global", "Raw", "Temporal", "Value"] and eta.eta2.between(0, 1).all()
+    assert ((eta.low <= eta.eta2 + 1e-12) & (eta.eta2 <= eta.high + 1e-12)).all() and eta.null95.between(0, 1).all()
+    adv = pd.read_parquet(d / "out" / "advantages.parquet")
+    assert {f"{c}.{k}" for c in ("IQL", "SARSA", "ALOE", "MC") for k in ("v", "v_target")} <= set(adv.columns)   # V and V⁻
     trials = load_trials(d / "out" / "trials.csv", conditions=STUDY_CONDITIONS)
     assert set(trials.condition) == set(STUDY_CONDITIONS) and (trials.n_subtasks == 4).all()
     assert trials.groupby("condition").init_id.apply(tuple).nunique() == 1             # paired trials
