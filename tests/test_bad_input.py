@@ -595,6 +595,14 @@ case("r_int-adv-strings", lambda ctx: __import__("advguide.diagnostics").diagnos
     ["a"] * 6, _tab()), ValueError, "adv must be numeric")
 case("eta-squared-empty", lambda ctx: __import__("advguide.diagnostics").diagnostics.eta_squared([], []), ValueError,
      "eta_squared: z is empty")
+case("r_int-policy-unknown", lambda ctx: __import__("advguide.diagnostics").diagnostics.r_int(
+    _np.arange(6.), _tab(), policy="majority"), ValueError, "policy must be 'auto', 'clean' or 'label'")
+case("r_int-clean-without-human-frac", lambda ctx: __import__("advguide.diagnostics").diagnostics.r_int(
+    _np.arange(6.), _tab(), policy="clean"), ValueError, "needs the per-chunk column 'human_frac'")
+case("eta-squared-ci-one-episode", lambda ctx: __import__("advguide.diagnostics").diagnostics.eta_squared_ci(
+    _np.arange(4.), _np.array([0, 0, 1, 1]), _np.zeros(4)), ValueError, "the episode bootstrap needs at least 2")
+case("success-glm-few-clusters", lambda ctx: (lambda tr: tr.success_glm(tr.simulate_trials({"DAgger": .8, "Weight": .9}),
+    cluster="block"))(__import__("advguide.trials").trials), ValueError, "'block' gives 4 clusters; cluster-robust SEs need at least 10")
 case("check-boot-level-out-of-range", lambda ctx: __import__("advguide.diagnostics").diagnostics.check_boot(100, level=95),
      ValueError, "level must be in (0, 1), got 95")
 case("calibrator-scale-zero", lambda ctx: __import__("advguide.calibrate").calibrate.Calibrator.load(
