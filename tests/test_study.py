@@ -51,7 +51,7 @@ def test_outputs_are_well_formed(study):
     assert json.loads((d / "out" / "config.json").read_text())["n_trials"] == 2
     assert sorted(p.name for p in (d / "out").iterdir()) == ["ablation.csv", "advantages.parquet", "config.json", "eta2.csv",
                                                              "rq1.csv", "timings.csv", "trials.csv", "vlm.csv"]
-    assert len(res["rq1"]) == len(CONFIGS) * 3
+    assert len(res["rq1"]) == len(CONFIGS) * 4                                         # R_int, R_int (label), R_prog, GT
     assert sorted(res["eta2"].calibration) == sorted(r.capitalize() for r in RULES)
     assert res["trials"].groupby("condition").size().to_dict() == {c: 2 for c in STUDY_CONDITIONS}
 
