@@ -14,18 +14,18 @@ import pandas as pd
 import torch
 import torch.nn as nn
 from fastcore.basics import patch
-from .core import array_fingerprint, data_fingerprint, share, unwrap, wrap_ddp
+from .core import array_fingerprint, atomic_dir, data_fingerprint, share, unwrap, wrap_ddp
 from .data import SOURCES, camera_features, check_roots, frame_vectors, read_frames
 from .embed import ChunkFeatures, chunk_frames
 from .loop import SCHEDULE_FIELDS, check_settings, device_rank, train_loop
 from .weights import CONDITIONS, batch_weights
 
 # %% auto #0
-__all__ = ['sample_time', 'flow_path', 'flow_matching_loss', 'ActorConfig', 'paper_actor_config', 'lr_factor', 'time_embedding',
-           'VelocityNet', 'ActorData', 'Actor', 'actor_weights', 'weight_log', 'actor_update', 'train_actor',
-           'toy_mixture', 'good_share', 'load_policy', 'frame_labels', 'dataset_identity', 'PolicyBatches',
-           'policy_processor', 'policy_losses', 'train_policy', 'frame_samples', 'ActorPolicy', 'save_actor',
-           'load_actor']
+__all__ = ['MAPPINGS', 'sample_time', 'flow_path', 'flow_matching_loss', 'ActorConfig', 'paper_actor_config', 'lr_factor',
+           'time_embedding', 'VelocityNet', 'ActorData', 'Actor', 'actor_weights', 'weight_log', 'actor_update',
+           'train_actor', 'toy_mixture', 'good_share', 'load_policy', 'frame_labels', 'chunk_mapping',
+           'dataset_identity', 'PolicyBatches', 'policy_processors', 'policy_processor', 'processor_tokenizer',
+           'policy_losses', 'save_policy', 'train_policy', 'frame_samples', 'ActorPolicy', 'save_actor', 'load_actor']
 
 # %% ../nbs/09_actor.ipynb #f8c00695
 def sample_time(n: int,  # number of times to draw
@@ -381,7 +381,26 @@ def frame_labels(table: pd.DataFrame,  # chunk table of one dataset
         fr = read_frames(root, ["index", human_col])
         flag = pd.Series(fr[human_col].astype(bool), index=fr["index"])
         lab["human"] = flag.reindex(lab["index"]).to_numpy() | (lab.source.to_numpy() == "demo")
+    lab.attrs["chunk_len"] = table.attrs.get("chunk_len")
     return lab
+
+# %% ../nbs/09_actor.ipynb #9a544e1f
+MAPPINGS = ("chunk", "containing_chunk")  # frame labels of C-frame chunks: for chunk_size == C / explicitly accepted otherwise
+
+def chunk_mapping(chunk_size,  # the policy's `config.chunk_size` (None: not an action-chunking policy)
+                  chunk_len,  # C, the frames per chunk the labels were made with (None: unknown)
+                  mapping: str | None = None,  # the user's explicit choice; None: "chunk" only where the sizes match
+                  fixes: str = "set the policy's chunk_size to C, or pass mapping='containing_chunk'",  # the fixes, for the message
+                  ) -> str:
+    "The chunk-to-frame mapping in use, or a ValueError when the policy's chunk_size is not the labels' chunk length."
+    if mapping is not None and mapping not in MAPPINGS: raise ValueError(f"mapping must be one of {MAPPINGS}, got {mapping!r}")
+    if mapping == "containing_chunk": return mapping
+    if chunk_len is None:
+        raise ValueError(f"the labels carry no chunk length (make them with frame_labels): chunk_size cannot be checked; {fixes}")
+    if chunk_size is not None and int(chunk_size) != int(chunk_len):
+        raise ValueError(f"the policy's chunk_size {int(chunk_size)} differs from the labels' chunk length C={int(chunk_len)} "
+                         f"(the critic scored {int(chunk_len)}-frame chunks): {fixes.replace('C', str(int(chunk_len)))}")
+    return "chunk"
 
 # %% ../nbs/09_actor.ipynb #429e4715
 def dataset_identity(dataset) -> str:
@@ -404,7 +423,7 @@ class PolicyBatches:
         for c in ("z", "w"):
             if c in labels and not np.isfinite(labels[c]).all(): raise ValueError(f"labels {c} contains NaN or inf")
         if "w" in labels and (labels.w < 0).any(): raise ValueError("labels w has negative weights")
-        self.ds, self.lab = dataset, labels.reset_index(drop=True)
+        self.ds, self.lab, self.chunk_len = dataset, labels.reset_index(drop=True), labels.attrs.get("chunk_len")
         cat = pd.Categorical(labels.source)
         self.source, self.sources = cat.codes.astype(np.int64), [str(s) for s in cat.categories]
 
@@ -428,17 +447,29 @@ class PolicyBatches:
         return default_collate([self.ds[int(i)] for i in self.lab["index"].to_numpy()[rows]]), self.labels(rows)
 
 # %% ../nbs/09_actor.ipynb #4e824186
-def policy_processor(policy, dataset_stats=None, pretrained_path=None, tokenizer=None):
-    "lerobot's pre-processor for `policy` (saved pipeline of `pretrained_path`, else built from `dataset_stats`)."
+def policy_processors(policy, dataset_stats=None, pretrained_path=None, tokenizer=None) -> tuple:
+    "lerobot's (pre-processor, post-processor) for `policy` (saved pipelines of `pretrained_path`, else from `dataset_stats`)."
     from unittest import mock
     from lerobot.policies.factory import make_pre_post_processors
     from lerobot.processor.tokenizer_processor import TokenizerProcessorStep
     mod = {"pi05": "lerobot.policies.pi05.processor_pi05", "smolvla": "lerobot.policies.smolvla.processor_smolvla"}.get(policy.config.type)
     if mod is None: raise ValueError(f"policy type {policy.config.type!r} is not supported (pi05, smolvla)")
     kw = {"pretrained_path": str(pretrained_path)} if pretrained_path else {"dataset_stats": dataset_stats}
-    if tokenizer is None: return make_pre_post_processors(policy.config, **kw)[0]
+    if tokenizer is None: return make_pre_post_processors(policy.config, **kw)
     step = lambda **k: TokenizerProcessorStep(**{**k, "tokenizer_name": None, "tokenizer": tokenizer})
-    with mock.patch(f"{mod}.TokenizerProcessorStep", step): return make_pre_post_processors(policy.config, **kw)[0]
+    with mock.patch(f"{mod}.TokenizerProcessorStep", step): return make_pre_post_processors(policy.config, **kw)
+
+# %% ../nbs/09_actor.ipynb #605398e4
+def policy_processor(policy, dataset_stats=None, pretrained_path=None, tokenizer=None):
+    "lerobot's pre-processor for `policy` (`policy_processors`' first)."
+    return policy_processors(policy, dataset_stats, pretrained_path, tokenizer)[0]
+
+# %% ../nbs/09_actor.ipynb #2da4d140
+def processor_tokenizer(preprocess):
+    "The tokenizer object a lerobot pre-processor tokenizes prompts with (None when it has no tokenizer step)."
+    from lerobot.processor.tokenizer_processor import TokenizerProcessorStep
+    steps = [s for s in preprocess.steps if isinstance(s, TokenizerProcessorStep)]
+    return getattr(steps[0], "input_tokenizer", None) if steps else None
 
 # %% ../nbs/09_actor.ipynb #4445e894
 def policy_losses(policy, batch: dict, seed: int) -> torch.Tensor:
@@ -447,6 +478,20 @@ def policy_losses(policy, batch: dict, seed: int) -> torch.Tensor:
         torch.manual_seed(seed)
         return policy.forward(dict(batch), reduction="none")[0]
 
+# %% ../nbs/09_actor.ipynb #e247b172
+def save_policy(policy,  # a LeRobot policy (DDP-wrapped or not)
+                path,  # the checkpoint folder to write (replaced)
+                preprocess=None, postprocess=None,  # lerobot processor pipelines saved beside the weights
+                info: dict | None = None,  # written as advguide.json
+                ) -> Path:
+    "Write `policy` as a lerobot checkpoint folder (config.json, model.safetensors, processors), atomically."
+    with atomic_dir(path) as tmp:
+        unwrap(policy).save_pretrained(tmp)
+        for proc in (preprocess, postprocess):
+            if proc is not None: proc.save_pretrained(tmp)
+        if info is not None: (tmp / "advguide.json").write_text(json.dumps(info, indent=1, default=str))
+    return Path(path)
+
 # %% ../nbs/09_actor.ipynb #c9cf6834
 def train_policy(policy,  # a LeRobot PI05Policy / SmolVLAPolicy (e.g. `load_policy` of the SFT checkpoint)
                  batches: PolicyBatches,  # frames and their weight labels
@@ -454,9 +499,13 @@ def train_policy(policy,  # a LeRobot PI05Policy / SmolVLAPolicy (e.g. `load_pol
                  cfg: ActorConfig | None = None,  # condition and schedule (network-size fields unused)
                  ckpt_dir=None,  # folder for checkpoints; resumes from it when a checkpoint exists
                  stop_at: int | None = None,  # stop after this many updates
-                 progress: bool = True) -> pd.DataFrame:
+                 progress: bool = True,
+                 mapping: str | None = None,  # "containing_chunk" accepts a chunk_size != the labels' C (`chunk_mapping`)
+                 postprocess=None,  # post-processor saved with the policy; None: lerobot's, from the dataset's stats
+                 ) -> pd.DataFrame:
     "Post-train a LeRobot policy with the weighted flow-matching objective; returns the per-step log."
     cfg = cfg or paper_actor_config(lr=2.5e-5, warmup=1000)
+    mapping = chunk_mapping(getattr(policy.config, "chunk_size", None), batches.chunk_len, mapping)
     device, rank, world = device_rank(next(policy.parameters()).device)
     policy.train()
     model = wrap_ddp(policy, device) if world > 1 else policy                # the checkpoint holds the bare policy
@@ -471,6 +520,12 @@ def train_policy(policy,  # a LeRobot PI05Policy / SmolVLAPolicy (e.g. `load_pol
     history = train_loop(update, cfg, {"model": policy, "opt": opt, "sched": sched}, gen,
                          path=Path(ckpt_dir) / "policy.pt" if ckpt_dir else None, stop_at=stop_at, progress=progress,
                          data=batches.fingerprint() if ckpt_dir else None)
+    if ckpt_dir and rank == 0:
+        if postprocess is None:
+            postprocess = policy_processors(policy, batches.ds.meta.stats, tokenizer=processor_tokenizer(preprocess))[1]
+        info = {"condition": cfg.condition, "mapping": mapping, "chunk_len": batches.chunk_len, "data": batches.fingerprint(),
+                "updates": len(history)}
+        save_policy(policy, Path(ckpt_dir) / "pretrained_model", preprocess, postprocess, info)
     return pd.DataFrame(history)
 
 # %% ../nbs/09_actor.ipynb #7f36ce1d

@@ -5,19 +5,30 @@
 # %% ../nbs/14_lerobot.ipynb #ed84db70
 from __future__ import annotations
 import json
+import logging
+from collections import deque
+from contextlib import contextmanager
 from pathlib import Path
+from unittest import mock
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+import torch
+from fastcore.basics import patch
+import lerobot.utils.sample_weighting as lerobot_sw
+from lerobot.utils.sample_weighting import SampleWeighter
 from .core import atomic_path, data_fingerprint
 from .data import DatasetError, read_frames, read_info
-from .weights import batch_weights, exposure
-from .actor import frame_labels
+from .weights import (CONDITIONS, advantage_weights, batch_weights, dist_weighted_loss, effective_sample_size, exposure,
+                              filter_weights)
+from .actor import MAPPINGS, chunk_mapping, frame_labels
 
 # %% auto #0
-__all__ = ['FRAME_COLUMNS', 'META_KEY', 'MAPPINGS', 'META_REQUIRED', 'weight_frames', 'exposure_summary', 'write_weights',
-           'read_weights']
+__all__ = ['FRAME_COLUMNS', 'META_KEY', 'META_REQUIRED', 'CLI_FIXES', 'LEROBOT_MAKE_SAMPLE_WEIGHTER', 'EXTRA_PARAMS',
+           'weight_frames', 'exposure_summary', 'write_weights', 'read_weights', 'AdvantageWeighter', 'dist_world',
+           'all_gather_1d', 'stock_update_policy', 'update_policy', 'dataset_folder', 'make_sample_weighter',
+           'advguide_patches', 'main']
 
 # %% ../nbs/14_lerobot.ipynb #048b46a0
 FRAME_COLUMNS = ("index", "episode_index", "frame_index", "row", "source", "human", "u", "z")
@@ -60,7 +71,6 @@ def weight_frames(table: pd.DataFrame,  # chunk table of ONE dataset (`advguide.
 
 # %% ../nbs/14_lerobot.ipynb #389af148
 META_KEY = b"advguide"
-MAPPINGS = ("chunk", "containing_chunk")
 META_REQUIRED = ("construction", "calibration", "critic")
 
 def _check_frames(frames: pd.DataFrame, where) -> pd.DataFrame:
@@ -124,3 +134,223 @@ def read_weights(path,  # an advguide weights file (`write_weights`)
                            f"{meta.get('dataset_fingerprint')} of {meta.get('dataset_root')}, {root} is now {fp}); "
                            "re-run advguide construct on this dataset")
     return frames, meta
+
+# %% ../nbs/14_lerobot.ipynb #d50e850a
+CLI_FIXES = ("train with --policy.chunk_size=C (and --policy.n_action_steps at most C), or accept that each frame takes the "
+             "values of the chunk that contains it: --sample_weighting.extra_params='{mapping: containing_chunk}'")
+
+class AdvantageWeighter(SampleWeighter):
+    "lerobot's `SampleWeighter` over an advguide weights file: SFT / DAgger / Weight / Filter weights by `batch['index']`."
+    def __init__(self, frames: pd.DataFrame,  # the frames of a weights file (`read_weights`)
+                 meta: dict,  # its metadata
+                 condition: str = "weight",  # one of CONDITIONS
+                 beta: float = 1.0, clip: float = 2.0,  # Weight: exp(clip(beta z, -clip, clip))
+                 q: float = 0.5,  # Filter: keep z strictly above the batch q-quantile
+                 chunk_size: int | None = None,  # the policy's config.chunk_size, checked against the file's chunk_len
+                 mapping: str | None = None,  # "containing_chunk" accepts a chunk_size other than chunk_len
+                 device="cpu",  # where the weights are made
+                 where="weights file",  # the file, for messages
+                 window: int = 100):  # recent batches `get_stats` summarises
+        if condition not in CONDITIONS: raise ValueError(f"condition must be one of {CONDITIONS}, got {condition!r}")
+        advantage_weights(np.zeros(1), beta, clip)                                     # bad beta / clip / q: refused now
+        filter_weights(np.zeros(1), q)
+        self.mapping = chunk_mapping(chunk_size, meta.get("chunk_len"), mapping or meta.get("mapping"), CLI_FIXES)
+        frames = _check_frames(frames, where).sort_values("index", kind="stable")
+        cat = pd.Categorical(frames.source.astype(str))
+        self.device, self.where, self.condition, self.beta, self.clip, self.q = torch.device(device), str(where), condition, beta, clip, q
+        self.index = frames["index"].to_numpy(np.int64)
+        self.z = torch.as_tensor(frames.z.to_numpy(np.float32), device=self.device)
+        self.human = torch.as_tensor(frames.human.to_numpy(bool), device=self.device)
+        self.source = torch.as_tensor(cat.codes.astype(np.int64), device=self.device)
+        self.sources, self.recent, self.skipped = [str(c) for c in cat.categories], deque(maxlen=window), 0
+        logging.info(f"advguide weights {where}: {len(self.index)} frames, condition {condition}, chunk mapping {self.mapping}")
+
+    # lerobot's two abstract methods live in the class body (an ABC checks them when the class is made)
+    def compute_batch_weights(self, batch: dict) -> tuple[torch.Tensor, dict]:
+        "lerobot's hook: the weights of this process's batch (Filter: this batch's quantile)."
+        lab = self.labels(batch)
+        w = self.weights(lab)
+        return w, self.record(w, lab["source"])
+
+    def get_stats(self) -> dict:
+        "Mean weight, ESS, ESS fraction and weight mass per source of the recent batches, the condition and chunk mapping."
+        out = {"condition": self.condition, "mapping": self.mapping, "skipped_steps": self.skipped}
+        if not self.recent: return out
+        w = torch.cat([a for a, _ in self.recent]).double().numpy()
+        src = torch.cat([s for _, s in self.recent]).numpy()
+        ess = effective_sample_size(w)
+        out.update(mean_weight=float(w.mean()), ess=ess, ess_frac=ess / len(w))
+        for k, name in enumerate(self.sources): out[f"mass_{name}"] = float(w[src == k].sum() / w.sum()) if w.sum() > 0 else 0.0
+        return out
+
+# %% ../nbs/14_lerobot.ipynb #8a1c3003
+@patch(cls_method=True)
+def from_file(cls: AdvantageWeighter,
+              path,  # the weights file (`write_weights`)
+              root=None,  # the training dataset's folder: the file's fingerprint must be its
+              **kw):  # AdvantageWeighter's other arguments
+    "The weighter of the weights file at `path`, checked against the dataset at `root`."
+    frames, meta = read_weights(path, root)
+    return cls(frames, meta, where=path, **kw)
+
+@patch
+def rows(self: AdvantageWeighter, batch: dict) -> np.ndarray:
+    "The weights file's rows of the batch's frames (`batch['index']`); a DatasetError for a frame the file does not have."
+    if "index" not in batch: raise DatasetError("the training batch has no 'index': the weights are looked up by lerobot's frame index")
+    idx = torch.as_tensor(batch["index"]).detach().reshape(-1).cpu().numpy().astype(np.int64)
+    pos = np.minimum(np.searchsorted(self.index, idx), len(self.index) - 1)
+    bad = self.index[pos] != idx
+    if bad.any():
+        raise DatasetError(f"{self.where}: frame index {int(idx[bad][0])} of the training batch is not in the weights file "
+                           f"(its {len(self.index)} frames have index {self.index[0]}..{self.index[-1]}): it was made for "
+                           "another dataset; re-run advguide construct on the training dataset")
+    return pos
+
+@patch
+def labels(self: AdvantageWeighter, batch: dict) -> dict:
+    "z, human flag and source code of the batch's frames, on the weighter's device."
+    pos = torch.as_tensor(self.rows(batch), device=self.device)
+    return {"z": self.z[pos], "human": self.human[pos], "source": self.source[pos]}
+
+# %% ../nbs/14_lerobot.ipynb #343a9daa
+@patch
+def weights(self: AdvantageWeighter, lab: dict, z_all: torch.Tensor | None = None) -> torch.Tensor:
+    "The condition's weights of a batch's labels; Filter's quantile is over `z_all` (the global batch) when given."
+    if self.condition == "filter" and z_all is not None: return (lab["z"] > torch.quantile(z_all.float(), self.q)).float()
+    return batch_weights(self.condition, z=lab["z"], human=lab["human"], beta=self.beta, clip=self.clip, q=self.q).float()
+
+@patch
+def record(self: AdvantageWeighter, w: torch.Tensor, source: torch.Tensor) -> dict:
+    "Keep a batch's weights for `get_stats`; its own scalar stats (lerobot logs them as sample_weight_*)."
+    self.recent.append((w.detach().float().cpu(), source.detach().cpu()))
+    return {"mean": float(w.float().mean()), "kept": float((w > 0).float().mean())}
+
+# %% ../nbs/14_lerobot.ipynb #a58c5b0d
+def dist_world() -> int:
+    "The torch.distributed world size (1 when not initialised)."
+    import torch.distributed as dist
+    return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
+
+def all_gather_1d(x: torch.Tensor) -> torch.Tensor:
+    "Every process's 1-D tensor `x`, concatenated in rank order (lengths may differ)."
+    import torch.distributed as dist
+    n = torch.tensor([x.numel()], device=x.device)
+    ns = [torch.zeros_like(n) for _ in range(dist.get_world_size())]
+    dist.all_gather(ns, n)
+    pad = torch.zeros(int(max(ns)), dtype=x.dtype, device=x.device)
+    pad[:x.numel()] = x
+    out = [torch.zeros_like(pad) for _ in ns]
+    dist.all_gather(out, pad)
+    return torch.cat([o[:int(k)] for o, k in zip(out, ns)])
+
+@patch
+def global_batch_weights(self: AdvantageWeighter, batch: dict) -> tuple[torch.Tensor, dict]:
+    "This process's weights with Filter's quantile taken over the global batch (all processes)."
+    lab = self.labels(batch)
+    z_all = all_gather_1d(lab["z"]) if self.condition == "filter" and dist_world() > 1 else None
+    w = self.weights(lab, z_all)
+    return w, self.record(w, lab["source"])
+
+# %% ../nbs/14_lerobot.ipynb #8d50cc4c
+_STOCK = {}
+
+def stock_update_policy():
+    "lerobot's own `update_policy` (kept before `advguide_patches` replaces it)."
+    from lerobot.scripts import lerobot_train as lt
+    if lt.update_policy is not update_policy: _STOCK.setdefault("update_policy", lt.update_policy)
+    return _STOCK["update_policy"]
+
+def _skip_step(train_metrics, optimizer, lr_scheduler, sample_weighter, start):
+    "No update: the global batch's weights sum to 0."
+    import time
+    optimizer.zero_grad()
+    if lr_scheduler is not None: lr_scheduler.step()
+    if isinstance(sample_weighter, AdvantageWeighter): sample_weighter.skipped += 1
+    logging.warning("advguide: the global batch's weights sum to 0 (no sample kept): update skipped, the schedule advances")
+    train_metrics.lr = optimizer.param_groups[0]["lr"]
+    train_metrics.update_s = time.perf_counter() - start
+    return train_metrics, {"sample_weight_skipped": 1.0}
+
+# %% ../nbs/14_lerobot.ipynb #daf8f809
+def update_policy(train_metrics,  # lerobot's MetricsTracker
+                  policy, batch, optimizer,
+                  grad_clip_norm: float,  # <= 0: no clipping (the norm is still logged)
+                  accelerator,  # accelerate.Accelerator
+                  lr_scheduler=None, lock=None,
+                  sample_weighter=None):  # any lerobot SampleWeighter; AdvantageWeighter's Filter uses the global batch
+    "lerobot's `update_policy` with Eq. 5 over the global batch: sum(w l) / sum(w) across all processes."
+    import time
+    import torch.distributed as dist
+    from contextlib import nullcontext
+    from lerobot.utils.utils import has_method
+    if sample_weighter is None:
+        return stock_update_policy()(train_metrics, policy, batch, optimizer, grad_clip_norm, accelerator=accelerator,
+                                     lr_scheduler=lr_scheduler, lock=lock)
+    start = time.perf_counter()
+    policy.train()
+    if torch.cuda.is_available(): torch.cuda.reset_peak_memory_stats()
+    get = getattr(sample_weighter, "global_batch_weights", sample_weighter.compute_batch_weights)
+    w, stats = get(batch)
+    den = w.detach().float().sum()
+    if dist_world() > 1: dist.all_reduce(den)
+    if not den > 0: return _skip_step(train_metrics, optimizer, lr_scheduler, sample_weighter, start)
+    with accelerator.autocast():
+        per_sample_loss, output_dict = policy.forward(batch, reduction="none")
+        loss = dist_weighted_loss(per_sample_loss, w.to(per_sample_loss.device, torch.float32))
+        output_dict = {**(output_dict or {}), **{f"sample_weight_{k}": v for k, v in stats.items()}}
+    accelerator.backward(loss)
+    if grad_clip_norm > 0: grad_norm = accelerator.clip_grad_norm_(policy.parameters(), grad_clip_norm)
+    else: grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(), float("inf"), error_if_nonfinite=False)
+    with lock if lock is not None else nullcontext(): optimizer.step()
+    optimizer.zero_grad()
+    if lr_scheduler is not None: lr_scheduler.step()
+    if has_method(accelerator.unwrap_model(policy, keep_fp32_wrapper=True), "update"):
+        accelerator.unwrap_model(policy, keep_fp32_wrapper=True).update()
+    train_metrics.loss = loss.item()
+    train_metrics.grad_norm = grad_norm.item()
+    train_metrics.lr = optimizer.param_groups[0]["lr"]
+    train_metrics.update_s = time.perf_counter() - start
+    if torch.cuda.is_available(): train_metrics.gpu_mem_gb = torch.cuda.max_memory_allocated() / (1024**3)
+    train_metrics.update_metrics(output_dict)
+    return train_metrics, output_dict
+
+# %% ../nbs/14_lerobot.ipynb #fab8f030
+LEROBOT_MAKE_SAMPLE_WEIGHTER = lerobot_sw.make_sample_weighter  # lerobot's own factory (rabc, uniform)
+EXTRA_PARAMS = ("condition", "beta", "clip", "q", "mapping")  # --sample_weighting.extra_params keys of type advguide
+
+def dataset_folder(root, repo_id) -> Path:
+    "The training dataset's local folder: `--dataset.root`, else lerobot's `$HF_LEROBOT_HOME/<repo_id>`."
+    if root is not None: return Path(root)
+    from lerobot.utils.constants import HF_LEROBOT_HOME
+    p = Path(HF_LEROBOT_HOME) / repo_id if repo_id else None
+    if p is None or not (p / "meta" / "info.json").is_file():
+        raise ValueError(f"--sample_weighting.type=advguide checks the weights file against the dataset's files, and {repo_id!r} "
+                         "has no local folder: pass --dataset.root=FOLDER (the dataset advguide construct read)")
+    return p
+
+def make_sample_weighter(config, policy, device, dataset_root=None, dataset_repo_id=None):
+    "lerobot's `make_sample_weighter` plus type 'advguide': an `AdvantageWeighter` over `config.progress_path`."
+    if config is None or config.type != "advguide":
+        return LEROBOT_MAKE_SAMPLE_WEIGHTER(config, policy, device, dataset_root=dataset_root, dataset_repo_id=dataset_repo_id)
+    if not config.progress_path:
+        raise ValueError("--sample_weighting.type=advguide needs --sample_weighting.progress_path=WEIGHTS.parquet (advguide construct)")
+    extra = dict(config.extra_params or {})
+    bad = sorted(set(extra) - set(EXTRA_PARAMS))
+    if bad: raise ValueError(f"--sample_weighting.extra_params: unknown keys {bad}; type advguide takes {list(EXTRA_PARAMS)}")
+    root = dataset_folder(dataset_root, dataset_repo_id)
+    return AdvantageWeighter.from_file(config.progress_path, root, chunk_size=getattr(policy.config, "chunk_size", None),
+                                       device=device, **extra)
+
+# %% ../nbs/14_lerobot.ipynb #e0d00f50
+@contextmanager
+def advguide_patches():
+    "Within this context lerobot-train builds `--sample_weighting.type=advguide` and takes the global-batch weighted step."
+    from lerobot.scripts import lerobot_train as lt
+    stock_update_policy()
+    with mock.patch.object(lerobot_sw, "make_sample_weighter", make_sample_weighter), mock.patch.object(lt, "update_policy", update_policy):
+        yield
+
+def main():
+    "`advguide-train`: lerobot-train (every flag) with `--sample_weighting.type=advguide` and Eq. 5 over the global batch."
+    from lerobot.scripts import lerobot_train as lt
+    with advguide_patches(): lt.main()

@@ -161,12 +161,19 @@ def test_adapter_weights_one_is_lerobot_mean_and_training_steps(synth, tiny, kin
     torch.testing.assert_close((per * 1.0).sum() / len(per), mean)
     cfg = ActorConfig(condition="filter", batch_size=4, updates=4, warmup=1, lr=1e-3, checkpoint_every=2)
     before = {k: v.clone() for k, v in pol.state_dict().items()}
-    log = train_policy(pol, pb, pre, cfg, ckpt_dir=tmp_path / "ck", stop_at=2, progress=False)
-    log = train_policy(pol, pb, pre, cfg, ckpt_dir=tmp_path / "ck", progress=False)
+    with pytest.raises(ValueError, match="chunk_size 4 differs from the labels' chunk length C=30"):   # tiny chunk 4, C = 30
+        train_policy(pol, pb, pre, cfg, ckpt_dir=tmp_path / "ck", progress=False)
+    log = train_policy(pol, pb, pre, cfg, ckpt_dir=tmp_path / "ck", stop_at=2, progress=False, mapping="containing_chunk")
+    log = train_policy(pol, pb, pre, cfg, ckpt_dir=tmp_path / "ck", progress=False, mapping="containing_chunk")
     assert len(log) == 4 and np.isfinite(log.loss).all() and (log.ess <= 4).all()
     assert any(not torch.equal(v, pol.state_dict()[k]) for k, v in before.items())
+    with tiny_pi05_patch(): back = load_policy(tmp_path / "ck" / "pretrained_model")   # lerobot's checkpoint folder
+    assert all(torch.equal(v, back.state_dict()[k]) for k, v in pol.state_dict().items())
+    info = json.loads((tmp_path / "ck" / "pretrained_model" / "advguide.json").read_text())
+    assert (info["mapping"], info["condition"], info["updates"]) == ("containing_chunk", "filter", 4)
     with pytest.raises(ValueError, match="another configuration"):
-        train_policy(pol, pb, pre, ActorConfig(condition="weight", batch_size=4, updates=4), ckpt_dir=tmp_path / "ck", progress=False)
+        train_policy(pol, pb, pre, ActorConfig(condition="weight", batch_size=4, updates=4), ckpt_dir=tmp_path / "ck", progress=False,
+                     mapping="containing_chunk")
 
 def test_load_policy_rejects_other_folders(tmp_path):
     with pytest.raises(ValueError, match="no config.json"): load_policy(tmp_path)
