@@ -47,3 +47,130 @@ def test_stale_and_foreign_weights_files_are_refused(example_weights, tmp_path):
     frames.to_parquet(tmp_path / "plain.parquet")
     with pytest.raises(DatasetError, match="not an advguide weights file"): read_weights(tmp_path / "plain.parquet")
     with pytest.raises(DatasetError, match="no such weights file"): read_weights(tmp_path / "none.parquet")
+
+# ---- the SampleWeighter and lerobot's factory ------------------------------------------------------------------
+
+def test_weighter_refuses_missing_index_chunk_mismatch_and_stale_files(example_weights, tmp_path):
+    from types import SimpleNamespace
+    from lerobot.utils.sample_weighting import SampleWeightingConfig
+    from advguide.lerobot import AdvantageWeighter, advguide_patches
+    root, table, frames, path = example_weights
+    with pytest.raises(DatasetError, match="frame index 99999 of the training batch is not in the weights file"):
+        AdvantageWeighter.from_file(path, root, chunk_size=30).compute_batch_weights({"index": torch.tensor([3, 99999])})
+    pol = SimpleNamespace(config=SimpleNamespace(chunk_size=50))                       # lerobot's pi0.5 / SmolVLA default
+    cfg = lambda **extra: SampleWeightingConfig(type="advguide", progress_path=str(path), extra_params=extra)
+    stale = tmp_path / "stale"
+    shutil.copytree(root, stale)
+    (stale / "meta" / "info.json").write_text((stale / "meta" / "info.json").read_text().replace('"fps": 30', '"fps": 30 '))
+    with advguide_patches():
+        from lerobot.utils.sample_weighting import make_sample_weighter as factory      # as lerobot_train.train imports it
+        with pytest.raises(ValueError, match=r"chunk_size 50 differs .* C=30.*--policy.chunk_size=30.*mapping: containing_chunk"):
+            factory(cfg(condition="weight"), pol, "cpu", dataset_root=str(root))
+        w = factory(cfg(condition="weight", mapping="containing_chunk"), pol, "cpu", dataset_root=str(root))
+        assert w.mapping == "containing_chunk" and w.get_stats()["mapping"] == "containing_chunk"
+        with pytest.raises(DatasetError, match="another version of the data"):
+            factory(cfg(mapping="containing_chunk"), pol, "cpu", dataset_root=str(stale))
+        with pytest.raises(ValueError, match="unknown keys"): factory(cfg(betta=1.0), pol, "cpu", dataset_root=str(root))
+        other = write_weights(tmp_path / "other.parquet", frames.iloc[:100], root, META)          # foreign / partial file
+        ow = factory(SampleWeightingConfig(type="advguide", progress_path=str(other), extra_params={"mapping": "containing_chunk"}),
+                     pol, "cpu", dataset_root=str(root))
+        with pytest.raises(DatasetError, match="frame index 500"): ow.compute_batch_weights({"index": torch.tensor([500])})
+
+def test_zero_weights_on_half_the_batch_is_training_on_the_other_half(tmp_path):
+    "A real tiny SmolVLA, one step of our update_policy: DAgger with the second half robot-executed == SFT on the first half."
+    import copy
+    from unittest import mock
+    from accelerate import Accelerator
+    from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
+    from advguide.lerobot import AdvantageWeighter, update_policy
+    from advguide.tiny import tiny_smolvla, tiny_batch
+    init = tiny_smolvla(seed=0, path=tmp_path / "vlm")
+    batch = tiny_batch(init, batch_size=4, seed=1)
+    batch["index"] = torch.arange(4)
+    frames = pd.DataFrame({"index": np.arange(4), "episode_index": 0, "frame_index": np.arange(4), "row": 0, "source": "takeover",
+                           "human": [True, True, False, False], "u": 0.0, "z": 0.0})
+    g = torch.Generator().manual_seed(2)
+    noise, t = torch.randn(4, init.config.chunk_size, init.config.max_action_dim, generator=g), torch.rand(4, generator=g)
+    def step(b, condition):
+        pol = copy.deepcopy(init)
+        opt = torch.optim.SGD(pol.parameters(), lr=0.1)
+        meters = MetricsTracker(4, 4, 1, {k: AverageMeter(k, ":.3f") for k in ("loss", "grad_norm", "lr", "update_s")})
+        with mock.patch.object(pol.model, "sample_noise", lambda shape, device: noise[:shape[0]]), \
+             mock.patch.object(pol.model, "sample_time", lambda n, device: t[:n]):
+            update_policy(meters, pol, b, opt, 0.0, Accelerator(cpu=True),
+                          sample_weighter=AdvantageWeighter(frames, {"chunk_len": 4}, condition=condition, chunk_size=4))
+        return torch.cat([p.detach().flatten() for p in pol.parameters()])
+    both = step(dict(batch), "dagger")
+    half = step({k: v[:2] for k, v in batch.items()}, "sft")
+    moved = both - torch.cat([p.detach().flatten() for p in init.parameters()])
+    assert moved.abs().max() > 1e-4                                                      # the step did something
+    torch.testing.assert_close(both, half, rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(both, step(dict(batch), "sft"), atol=1e-6)                  # and the zero weights mattered
+
+# ---- two processes: the gradient of the global batch -----------------------------------------------------------
+
+Z = np.arange(8, dtype=float)                       # global median 3.5: Filter keeps rank 1's half only; local medians differ
+GX = torch.linspace(-1, 1, 16).reshape(8, 2)
+GY = torch.tensor([0.3, -1.0, 2.0, 0.5, 1.5, -0.2, 0.0, 1.0])
+
+class _Toy(torch.nn.Module):
+    def __init__(self):
+        super().__init__()
+        torch.manual_seed(0)
+        self.lin = torch.nn.Linear(2, 1)
+    def forward(self, batch, reduction="mean"):
+        per = (self.lin(batch["x"]).squeeze(-1) - batch["y"]) ** 2
+        return (per if reduction == "none" else per.mean()), {}
+
+class _Accel:
+    "The accelerate calls update_policy makes, for a DDP model on gloo (accelerate's own needs its launcher)."
+    num_processes = 2
+    def autocast(self):
+        from contextlib import nullcontext
+        return nullcontext()
+    def backward(self, loss): loss.backward()
+    def clip_grad_norm_(self, params, norm): return torch.nn.utils.clip_grad_norm_(params, norm)
+    def unwrap_model(self, m, keep_fp32_wrapper=True): return getattr(m, "module", m)
+
+def _frames():
+    return pd.DataFrame({"index": np.arange(8), "episode_index": 0, "frame_index": np.arange(8), "row": np.arange(8) // 4,
+                         "source": ["rollout"] * 4 + ["demo"] * 4, "human": np.arange(8) >= 4, "u": Z, "z": Z})
+
+def _step(update, condition, rows, ddp: bool):
+    from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
+    from advguide.lerobot import AdvantageWeighter
+    model = _Toy()
+    pol = torch.nn.parallel.DistributedDataParallel(model) if ddp else model
+    opt = torch.optim.SGD(model.parameters(), lr=1.0)
+    meters = MetricsTracker(4, 8, 1, {k: AverageMeter(k, ":.3f") for k in ("loss", "grad_norm", "lr", "update_s")})
+    w = AdvantageWeighter(_frames(), {"chunk_len": 30}, condition=condition, beta=0.5)
+    update(meters, pol, {"x": GX[rows], "y": GY[rows], "index": torch.as_tensor(rows)}, opt, 0.0, _Accel(), sample_weighter=w)
+    return torch.cat([p.detach().flatten() for p in model.parameters()])
+
+def _dist_worker(rank, world, port, out):
+    import os
+    import torch.distributed as dist
+    from lerobot.scripts.lerobot_train import update_policy as stock
+    from advguide.lerobot import update_policy
+    dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
+    rows = np.arange(rank * 4, rank * 4 + 4)
+    res = {f"{name}_{c}": _step(f, c, rows, ddp=True) for c in ("weight", "filter") for name, f in (("ours", update_policy), ("stock", stock))}
+    if rank == 0: torch.save(res, out)
+    dist.barrier()
+    dist.destroy_process_group()
+    os._exit(0)                                   # skip finalization: gloo's threads can abort an exiting process
+
+def test_two_process_step_is_the_global_batch_step(tmp_path):
+    import socket
+    import torch.multiprocessing as mp
+    from advguide.lerobot import update_policy
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    out = tmp_path / "params.pt"
+    mp.spawn(_dist_worker, args=(2, port, str(out)), nprocs=2, join=True)
+    got = torch.load(out)
+    for c in ("weight", "filter"):
+        ref = _step(update_policy, c, np.arange(8), ddp=False)                          # one process, the global batch
+        torch.testing.assert_close(got[f"ours_{c}"], ref, rtol=1e-5, atol=1e-6)
+        assert (got[f"stock_{c}"] - ref).abs().max() > 1e-3, c                          # lerobot's local-sum step is not
