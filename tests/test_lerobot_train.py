@@ -174,3 +174,48 @@ def test_two_process_step_is_the_global_batch_step(tmp_path):
         ref = _step(update_policy, c, np.arange(8), ddp=False)                          # one process, the global batch
         torch.testing.assert_close(got[f"ours_{c}"], ref, rtol=1e-5, atol=1e-6)
         assert (got[f"stock_{c}"] - ref).abs().max() > 1e-3, c                          # lerobot's local-sum step is not
+
+# ---- advguide-train end to end: lerobot's own loop on tiny pi0.5 / SmolVLA --------------------------------------
+
+@pytest.mark.parametrize("kind", ["pi05", "smolvla"])
+def test_advguide_train_runs_lerobot_loop_and_checkpoint_reloads(example_weights, tmp_path, kind):
+    """A tiny policy saved as a checkpoint folder, trained 2 steps by `advguide-train` (lerobot's train(), in-process); the
+    test alone injects the offline tokenizer (pi0.5's pipeline names a Hub one) and the tiny-Gemma patch."""
+    import sys
+    from unittest import mock
+    import lerobot.scripts.lerobot_train as lt
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    from advguide.actor import load_policy, policy_processors
+    from advguide.lerobot import main
+    from advguide.tiny import tiny_pi05, tiny_pi05_patch, tiny_smolvla, tiny_tokenizer
+    root, table, frames, w30 = example_weights
+    if kind == "pi05":                                # C = 4 = the tiny chunk_size: the default mapping
+        t4 = load_chunks(root, chunk_len=4)
+        weights, extra = write_weights(tmp_path / "w4.parquet", weight_frames(t4, np.cos(np.arange(len(t4))), np.cos(np.arange(len(t4))),
+                                                                                root), root, META), "{condition: weight, beta: 2.0}"
+    else: weights, extra = w30, "{condition: filter, mapping: containing_chunk}"        # C = 30, chunk_size 4: explicit choice
+    tok = tiny_tokenizer()
+    pol = tiny_pi05(seed=0) if kind == "pi05" else tiny_smolvla(seed=0, path=tmp_path / "vlm")
+    init = tmp_path / "init"
+    pol.save_pretrained(init)
+    for proc in policy_processors(pol, LeRobotDatasetMetadata("advguide/synth", root=root).stats, tokenizer=tok): proc.save_pretrained(init)
+    stock = lt.make_pre_post_processors
+    def with_tokenizer(*a, **k):
+        k.setdefault("preprocessor_overrides", {})["tokenizer_processor"] = {"tokenizer": tok}
+        return stock(*a, **k)
+    out = tmp_path / "run"
+    argv = ["advguide-train", f"--policy.path={init}", "--dataset.repo_id=advguide/synth", f"--dataset.root={root}", f"--output_dir={out}",
+            "--steps=2", "--batch_size=4", "--num_workers=0", "--save_freq=2", "--log_freq=1", "--policy.device=cpu",
+            "--wandb.enable=false", "--policy.push_to_hub=false", "--seed=0", "--sample_weighting.type=advguide",
+            f"--sample_weighting.progress_path={weights}", f"--sample_weighting.extra_params={extra}"]
+    with mock.patch.object(sys, "argv", argv), mock.patch.object(lt, "make_pre_post_processors", with_tokenizer), tiny_pi05_patch():
+        main()
+        ckpt = out / "checkpoints" / "000002" / "pretrained_model"
+        back = load_policy(ckpt)                                                          # lerobot's from_pretrained
+    assert back.config.type == kind
+    assert any(not torch.equal(v, back.state_dict()[k]) for k, v in pol.state_dict().items())       # it trained
+    sw = json.loads((ckpt / "train_config.json").read_text())["sample_weighting"]
+    assert sw["type"] == "advguide" and sw["progress_path"] == str(weights)
+    assert sw["extra_params"]["condition"] == ("weight" if kind == "pi05" else "filter")
+    assert kind == "pi05" or sw["extra_params"]["mapping"] == "containing_chunk"
+    assert lt.update_policy.__module__ == "lerobot.scripts.lerobot_train"                  # lerobot restored after the run
