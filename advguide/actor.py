@@ -428,7 +428,8 @@ class PolicyBatches:
         return default_collate([self.ds[int(i)] for i in self.lab["index"].to_numpy()[rows]]), self.labels(rows)
 
 # %% ../nbs/09_actor.ipynb #4e824186
-def policy_processor(policy, dataset_stats=None, pretrained_path=None, tokenizer=None):
+def policy_processor(policy, dataset_stats=None, pretrained_path=None, tokenizer=None,
+                     post: bool = False):  # also return the post-processor (it unnormalises actions): (pre, post)
     "lerobot's pre-processor for `policy` (saved pipeline of `pretrained_path`, else built from `dataset_stats`)."
     from unittest import mock
     from lerobot.policies.factory import make_pre_post_processors
@@ -436,9 +437,10 @@ def policy_processor(policy, dataset_stats=None, pretrained_path=None, tokenizer
     mod = {"pi05": "lerobot.policies.pi05.processor_pi05", "smolvla": "lerobot.policies.smolvla.processor_smolvla"}.get(policy.config.type)
     if mod is None: raise ValueError(f"policy type {policy.config.type!r} is not supported (pi05, smolvla)")
     kw = {"pretrained_path": str(pretrained_path)} if pretrained_path else {"dataset_stats": dataset_stats}
-    if tokenizer is None: return make_pre_post_processors(policy.config, **kw)[0]
+    pick = (lambda pp: pp) if post else (lambda pp: pp[0])
+    if tokenizer is None: return pick(make_pre_post_processors(policy.config, **kw))
     step = lambda **k: TokenizerProcessorStep(**{**k, "tokenizer_name": None, "tokenizer": tokenizer})
-    with mock.patch(f"{mod}.TokenizerProcessorStep", step): return make_pre_post_processors(policy.config, **kw)[0]
+    with mock.patch(f"{mod}.TokenizerProcessorStep", step): return pick(make_pre_post_processors(policy.config, **kw))
 
 # %% ../nbs/09_actor.ipynb #4445e894
 def policy_losses(policy, batch: dict, seed: int) -> torch.Tensor:

@@ -22,8 +22,8 @@ from .loop import SCHEDULE_FIELDS, check_settings, device_rank, train_loop
 
 # %% auto #0
 __all__ = ['METHODS', 'TRANSITION_COLUMNS', 'CriticConfig', 'paper_config', 'Standardize', 'ValueNet', 'expectile_loss',
-           'td_loss', 'mc_loss', 'CriticData', 'LinearGaussianSampler', 'Critic', 'critic_fingerprint', 'train_critic',
-           'critic_outputs', 'save_outputs', 'load_outputs', 'chain_dataset', 'chain_values']
+           'td_loss', 'mc_loss', 'CriticData', 'LinearGaussianSampler', 'sampler_name', 'Critic', 'critic_fingerprint',
+           'train_critic', 'critic_outputs', 'save_outputs', 'load_outputs', 'chain_dataset', 'chain_values']
 
 # %% ../nbs/03_critic.ipynb #f6f06d4c
 METHODS = ("iql", "sarsa", "aloe", "mc")
@@ -178,17 +178,18 @@ class CriticData:
         self.img, self.state, self.act = t(feats.images), t(feats.state), t(feats.actions.reshape(n, C // g, g * A))
         self.reward, self.done, self.next = t(table.reward.to_numpy()), t(table.done.to_numpy()), t(nxt, torch.long)
         self.returns = t(mc_returns(table.reward.to_numpy(), table.done.to_numpy(), table.episode.to_numpy(), cfg.gamma))
-        self.n = n
+        self.n, self.chunk_shape = n, (C, A)
 
     def batch(self, idx: torch.Tensor) -> dict:
-        "The transitions at rows `idx`: observation, action, reward, done, next observation, MC return."
+        "The transitions at rows `idx`: observation, action, reward, done, next observation, MC return, and both rows."
         nx = self.next[idx]
         return {"img": self.img[idx], "state": self.state[idx], "act": self.act[idx], "reward": self.reward[idx], "done": self.done[idx],
-                "next_img": self.img[nx], "next_state": self.state[nx], "returns": self.returns[idx]}
+                "next_img": self.img[nx], "next_state": self.state[nx], "returns": self.returns[idx], "row": idx, "next_row": nx}
 
 # %% ../nbs/03_critic.ipynb #1e504f99
 class LinearGaussianSampler:
     "Action chunks ~ N(W obs + b, diag(residual var)), fitted by ridge regression on (demonstration) transitions."
+    name = "linear-gaussian"  # recorded in ALOE's outputs
     def __init__(self, ridge: float = 10.0): self.ridge = ridge
 
     def _obs(self, img, state): return torch.cat([img.flatten(1), state], 1)
@@ -211,6 +212,20 @@ class LinearGaussianSampler:
         eps = torch.randn((len(img), k, mean.shape[-1]), generator=generator, device=img.device)
         return torch.minimum(torch.maximum(mean + eps * self.noise, self.lo), self.hi).reshape(len(img), k, *self.shape)
 
+# %% ../nbs/03_critic.ipynb #ac9965c3
+def sampler_name(sampler) -> str | None:
+    "Which sampler made ALOE's targets, as outputs record it: its `name` (\"linear-gaussian\", \"vla:...\"), else its class."
+    if sampler is None: return None
+    return str(getattr(sampler, "name", None) or type(sampler).__name__)
+
+# %% ../nbs/03_critic.ipynb #54a4896b
+def _check_row_sampler(sampler, data: CriticData):
+    "ValueError unless a row sampler's chunks are (N, k, C, A) for the critic's N rows and (C, A) action chunks."
+    shape = tuple(sampler.chunks.shape)
+    if len(shape) != 4 or shape[0] != data.n or shape[2:] != data.chunk_shape:
+        raise ValueError(f"the row sampler {sampler_name(sampler)!r} holds chunks of shape {shape}, the critic needs "
+                         f"({data.n}, k, {data.chunk_shape[0]}, {data.chunk_shape[1]}): sample it for this chunk table")
+
 # %% ../nbs/03_critic.ipynb #3d6419e7
 class Critic(nn.Module):
     "Q / V networks with EMA targets for one of `METHODS`."
@@ -229,13 +244,16 @@ class Critic(nn.Module):
         self.opt_q, self.opt_v = opt(self.q), opt(self.v)
         self.gen = torch.Generator(device=data.img.device).manual_seed(cfg.seed + 1)   # ALOE's action sampling
         self.act_shape = tuple(data.act.shape[1:])
+        self.by_row, self.sampler_name = bool(getattr(sampler, "by_row", False)), sampler_name(sampler)
+        if self.by_row: _check_row_sampler(sampler, data)
 
 # %% ../nbs/03_critic.ipynb #c7a1b201
 @patch
-def _sample(self: Critic, img, state, k: int, gen=None) -> torch.Tensor:
-    "k policy-sampled action chunks per observation, in Q's grouped action layout (any sampler giving (B, k, C, A))."
-    a = self.sampler(img, state, k, self.gen if gen is None else gen)
-    return a.reshape(len(img), k, *self.act_shape)
+def _sample(self: Critic, img, state, k: int, gen=None, rows=None) -> torch.Tensor:
+    "k policy-sampled action chunks per observation (a row sampler gets the `rows`), in Q's grouped action layout."
+    gen = self.gen if gen is None else gen
+    a = self.sampler(rows, k, gen) if self.by_row else self.sampler(img, state, k, gen)
+    return a.to(img.device, torch.float32).reshape(len(img), k, *self.act_shape)
 
 # %% ../nbs/03_critic.ipynb #0730d80c
 @patch
@@ -259,7 +277,7 @@ def _ema(self: Critic):
 def _td_target(self: Critic, b: dict) -> torch.Tensor:
     "Eq. 1's target y = r + γ(1 − d)·V⁻(s'); for ALOE Q⁻(s', â') of an action chunk â' ~ π(·|s')."
     s_next = (b["next_img"], b["next_state"])
-    if self.cfg.method == "aloe": cont = self.q_target(*s_next, self._sample(*s_next, 1)[:, 0])
+    if self.cfg.method == "aloe": cont = self.q_target(*s_next, self._sample(*s_next, 1, rows=b["next_row"])[:, 0])
     else: cont = self.v_target(*s_next)
     return b["reward"] + self.cfg.gamma * (1 - b["done"]) * cont
 
@@ -308,16 +326,24 @@ def critic_fingerprint(table: pd.DataFrame,  # the chunk table
                        feats: ChunkFeatures,  # its features
                        cfg: CriticConfig,  # the configuration (ALOE's default sampler also reads `source`)
                        sampler_given: bool = False,  # ALOE: a sampler was passed (the table's `source` is not read)
+                       sampler_id: str | None = None,  # ALOE: a row sampler's `fingerprint` (its chunks' identity)
                        ) -> str:
     "The data fingerprint of a critic's training run: a hash of exactly the arrays `train_critic` reads."
     cols = list(TRANSITION_COLUMNS) + (["source"] if cfg.method == "aloe" and not sampler_given else [])
-    return array_fingerprint(feats.images, feats.state, feats.actions, *(table[c].astype(str) if c == "source" else table[c] for c in cols))
+    extra = [np.array([f"sampler {sampler_id}"])] if cfg.method == "aloe" and sampler_id else []
+    return array_fingerprint(feats.images, feats.state, feats.actions, *(table[c].astype(str) if c == "source" else table[c] for c in cols),
+                             *extra)
+
+# %% ../nbs/03_critic.ipynb #bdfe60ea
+def _sampler_id(sampler) -> str | None:
+    "The identity of a row sampler's chunks (its `fingerprint`), hashed into the critic's data fingerprint; else None."
+    return str(sampler.fingerprint) if getattr(sampler, "by_row", False) else None
 
 # %% ../nbs/03_critic.ipynb #a593bd6f
 def train_critic(table: pd.DataFrame,  # the chunk table
                  feats: ChunkFeatures,  # its per-chunk features (advguide.embed.chunk_features)
                  cfg: CriticConfig | None = None,  # configuration
-                 sampler=None,  # ALOE's policy sampler; default: LinearGaussianSampler fitted to the demo rows
+                 sampler=None,  # ALOE's policy sampler (embedding or row sampler); default: LinearGaussianSampler of the demo rows
                  ckpt_dir=None,  # folder for checkpoints; resumes from it when a checkpoint exists
                  stop_at: int | None = None,  # stop after this many updates (to test interruption); default cfg.updates
                  device: str | None = None,  # "cpu", "cuda", ...; default cuda when available
@@ -341,7 +367,7 @@ def train_critic(table: pd.DataFrame,  # the chunk table
                          stop_at=stop_at, progress=progress, comment=lambda log: " ".join(f"{k} {v:.4f}" for k, v in log.items()),
                          wrap=(lambda: critic._distribute(device)) if world > 1 else None,
                          per_rank=True, drop=("updates", "checkpoint_every"),
-                         data=critic_fingerprint(table, feats, cfg, sampler_given) if ckpt_dir else None)
+                         data=critic_fingerprint(table, feats, cfg, sampler_given, _sampler_id(sampler)) if ckpt_dir else None)
     for name in ("q", "v"):                                                        # no DDP wrapper outlives training
         if getattr(critic, name) is not None: setattr(critic, name, unwrap(getattr(critic, name)))
     critic.data = data
@@ -360,7 +386,7 @@ def critic_outputs(critic: Critic, batch_size: int = 4096) -> pd.DataFrame:
         img, st, act = data.img[idx], data.state[idx], data.act[idx]
         cols["q"].append(critic.q(img, st, act) if critic.q is not None else torch.full((len(idx),), float("nan")))
         if cfg.method == "aloe":
-            a = critic._sample(img, st, cfg.policy_samples, gen)
+            a = critic._sample(img, st, cfg.policy_samples, gen, rows=idx)
             k = a.shape[1]
             rep = lambda x: x.repeat_interleave(k, 0)
             flat = a.reshape(len(idx) * k, *a.shape[2:])
@@ -369,25 +395,31 @@ def critic_outputs(critic: Critic, batch_size: int = 4096) -> pd.DataFrame:
         else:
             cols["v"].append(critic.v(img, st))
             cols["v_target"].append(critic.v_target(img, st))
-    return pd.DataFrame({k: torch.cat(v).float().cpu().numpy() for k, v in cols.items()})
+    out = pd.DataFrame({k: torch.cat(v).float().cpu().numpy() for k, v in cols.items()})
+    if cfg.method == "aloe": out.attrs["sampler"] = critic.sampler_name
+    return out
 
 def save_outputs(out: pd.DataFrame, cfg: CriticConfig, path) -> Path:
     "Write critic outputs (parquet) with the configuration in the file's metadata, atomically."
     import pyarrow as pa, pyarrow.parquet as pq
     t = pa.Table.from_pandas(out, preserve_index=False)
-    t = t.replace_schema_metadata({**(t.schema.metadata or {}), b"advguide.critic": json.dumps(asdict(cfg)).encode()})
+    meta = {b"advguide.critic": json.dumps(asdict(cfg)).encode()}
+    if out.attrs.get("sampler"): meta[b"advguide.sampler"] = str(out.attrs["sampler"]).encode()   # ALOE: who sampled
+    t = t.replace_schema_metadata({**(t.schema.metadata or {}), **meta})
     with atomic_path(path) as tmp: pq.write_table(t, tmp)
     return Path(path)
 
 def load_outputs(path) -> tuple[pd.DataFrame, CriticConfig]:
-    "Critic outputs and the configuration that produced them."
+    "Critic outputs and the configuration that produced them (ALOE's sampler in `outputs.attrs['sampler']`)."
     import pyarrow.parquet as pq
     try: t = pq.read_table(path)
     except (OSError, ValueError) as e:
         raise ValueError(f"{path}: not a readable critic outputs file ({e}); write it again with save_outputs") from None
     meta = (t.schema.metadata or {}).get(b"advguide.critic")
     if meta is None: raise ValueError(f"{path}: has no critic configuration in its metadata (not written by save_outputs)")
-    return t.to_pandas(), CriticConfig(**json.loads(meta))
+    out, who = t.to_pandas(), (t.schema.metadata or {}).get(b"advguide.sampler")
+    out.attrs = {"sampler": who.decode()} if who else {}
+    return out, CriticConfig(**json.loads(meta))
 
 # %% ../nbs/03_critic.ipynb #645e02d3
 def chain_dataset(n_episodes: int = 300, K: int = 4, p: float = 0.6, seed: int = 0):
