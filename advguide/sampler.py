@@ -38,7 +38,8 @@ class RowSampler:
         "k of each row's K chunks: all K in order when k = K, else k distinct ones drawn with `generator`."
         K = self.chunks.shape[1]
         if k > K: raise ValueError(f"{k} chunks asked per row, {self.name!r} sampled {K}: sample k >= {k}, or policy_samples <= {K}")
-        ch = self._on.setdefault(str(rows.device), self.chunks.to(rows.device))   # moved once per device
+        if str(rows.device) not in self._on: self._on[str(rows.device)] = self.chunks.to(rows.device)   # moved once per device
+        ch = self._on[str(rows.device)]
         if k == K: return ch[rows]
         pick = torch.rand(len(rows), K, generator=generator, device=rows.device).argsort(1)[:, :k]
         return ch[rows[:, None], pick]
