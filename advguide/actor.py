@@ -11,6 +11,19 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 import numpy as np
 import pandas as pd
+from .core import requires
+
+# %% auto #0
+__all__ = ['MAPPINGS', 'sample_time', 'flow_path', 'flow_matching_loss', 'ActorConfig', 'paper_actor_config', 'lr_factor',
+           'time_embedding', 'VelocityNet', 'ActorData', 'Actor', 'actor_weights', 'weight_log', 'actor_update',
+           'train_actor', 'toy_mixture', 'good_share', 'load_policy', 'frame_labels', 'chunk_mapping',
+           'dataset_identity', 'PolicyBatches', 'policy_processors', 'policy_processor', 'processor_tokenizer',
+           'policy_losses', 'save_policy', 'train_policy', 'frame_samples', 'ActorPolicy', 'save_actor', 'load_actor']
+
+# %% ../nbs/09_actor.ipynb #6f7f4156r
+requires("train", "torch", user=__name__)
+
+# %% ../nbs/09_actor.ipynb #6f7f4156h
 import torch
 import torch.nn as nn
 from fastcore.basics import patch
@@ -19,13 +32,6 @@ from .data import SOURCES, camera_features, check_roots, frame_vectors, read_fra
 from .embed import ChunkFeatures, chunk_frames
 from .loop import SCHEDULE_FIELDS, check_settings, device_rank, train_loop
 from .weights import CONDITIONS, batch_weights
-
-# %% auto #0
-__all__ = ['MAPPINGS', 'sample_time', 'flow_path', 'flow_matching_loss', 'ActorConfig', 'paper_actor_config', 'lr_factor',
-           'time_embedding', 'VelocityNet', 'ActorData', 'Actor', 'actor_weights', 'weight_log', 'actor_update',
-           'train_actor', 'toy_mixture', 'good_share', 'load_policy', 'frame_labels', 'chunk_mapping',
-           'dataset_identity', 'PolicyBatches', 'policy_processors', 'policy_processor', 'processor_tokenizer',
-           'policy_losses', 'save_policy', 'train_policy', 'frame_samples', 'ActorPolicy', 'save_actor', 'load_actor']
 
 # %% ../nbs/09_actor.ipynb #f8c00695
 def sample_time(n: int,  # number of times to draw

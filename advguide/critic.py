@@ -10,6 +10,17 @@ from dataclasses import dataclass, asdict
 from pathlib import Path
 import numpy as np
 import pandas as pd
+from .core import requires
+
+# %% auto #0
+__all__ = ['METHODS', 'TRANSITION_COLUMNS', 'CriticConfig', 'paper_config', 'Standardize', 'ValueNet', 'expectile_loss',
+           'td_loss', 'mc_loss', 'CriticData', 'LinearGaussianSampler', 'sampler_name', 'Critic', 'critic_fingerprint',
+           'train_critic', 'critic_outputs', 'save_outputs', 'load_outputs', 'chain_dataset', 'chain_values']
+
+# %% ../nbs/03_critic.ipynb #c735d08fr
+requires("train", "torch", user=__name__)
+
+# %% ../nbs/03_critic.ipynb #c735d08fh
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -19,11 +30,6 @@ from .core import array_fingerprint, atomic_path, unwrap, wrap_ddp
 from .data import DatasetError
 from .embed import ChunkFeatures
 from .loop import SCHEDULE_FIELDS, check_settings, device_rank, train_loop
-
-# %% auto #0
-__all__ = ['METHODS', 'TRANSITION_COLUMNS', 'CriticConfig', 'paper_config', 'Standardize', 'ValueNet', 'expectile_loss',
-           'td_loss', 'mc_loss', 'CriticData', 'LinearGaussianSampler', 'sampler_name', 'Critic', 'critic_fingerprint',
-           'train_critic', 'critic_outputs', 'save_outputs', 'load_outputs', 'chain_dataset', 'chain_values']
 
 # %% ../nbs/03_critic.ipynb #f6f06d4c
 METHODS = ("iql", "sarsa", "aloe", "mc")

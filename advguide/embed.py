@@ -12,16 +12,20 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 from .core import requires
-requires("train", "torch", user=__name__)
-import torch
-from .core import atomic_path, combine_fingerprints, compute_device, data_fingerprint, part_fingerprints, precision_tag
-from .data import DatasetError, check_roots, index_rows, read_info, vector_keys
-from .video import check_videos, decode_frames, video_cameras
 
 # %% auto #0
 __all__ = ['LITE0_BLOCKS', 'fingerprint', 'log', 'PixelEncoder', 'EfficientNetLite0Encoder', 'SmolVLMEncoder', 'camera_keys',
            'chunk_frames', 'ChunkFeatures', 'clean_orphans', 'save_npy', 'encode_frames', 'chunk_features',
            'policy_fingerprint', 'PolicyEncoder', 'BlobEncoder', 'chunk_obs']
+
+# %% ../nbs/02_embed.ipynb #c5c4108fr
+requires("train", "torch", user=__name__)
+
+# %% ../nbs/02_embed.ipynb #c5c4108fh
+import torch
+from .core import atomic_path, combine_fingerprints, compute_device, data_fingerprint, part_fingerprints, precision_tag
+from .data import DatasetError, check_roots, index_rows, read_info, vector_keys
+from .video import check_videos, decode_frames, video_cameras
 
 # %% ../nbs/02_embed.ipynb #daac2cc4
 class PixelEncoder:

@@ -14,6 +14,18 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
+from .core import requires
+
+# %% auto #0
+__all__ = ['FRAME_COLUMNS', 'META_KEY', 'META_REQUIRED', 'CLI_FIXES', 'LEROBOT_MAKE_SAMPLE_WEIGHTER', 'EXTRA_PARAMS',
+           'weight_frames', 'exposure_summary', 'write_weights', 'read_weights', 'AdvantageWeighter', 'dist_world',
+           'all_gather_1d', 'stock_update_policy', 'update_policy', 'dataset_folder', 'make_sample_weighter',
+           'advguide_patches', 'main']
+
+# %% ../nbs/14_lerobot.ipynb #ed84db70r
+requires("lerobot", "torch", "lerobot", user=__name__)
+
+# %% ../nbs/14_lerobot.ipynb #ed84db70h
 import torch
 from fastcore.basics import patch
 import lerobot.utils.sample_weighting as lerobot_sw
@@ -23,12 +35,6 @@ from .data import DatasetError, read_frames, read_info
 from .weights import (CONDITIONS, advantage_weights, batch_weights, dist_weighted_loss, effective_sample_size, exposure,
                               filter_weights)
 from .actor import MAPPINGS, chunk_mapping, frame_labels
-
-# %% auto #0
-__all__ = ['FRAME_COLUMNS', 'META_KEY', 'META_REQUIRED', 'CLI_FIXES', 'LEROBOT_MAKE_SAMPLE_WEIGHTER', 'EXTRA_PARAMS',
-           'weight_frames', 'exposure_summary', 'write_weights', 'read_weights', 'AdvantageWeighter', 'dist_world',
-           'all_gather_1d', 'stock_update_policy', 'update_policy', 'dataset_folder', 'make_sample_weighter',
-           'advguide_patches', 'main']
 
 # %% ../nbs/14_lerobot.ipynb #048b46a0
 FRAME_COLUMNS = ("index", "episode_index", "frame_index", "row", "source", "human", "u", "z")

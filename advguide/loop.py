@@ -10,14 +10,18 @@ from dataclasses import asdict, fields, is_dataclass
 from pathlib import Path
 import numpy as np
 from .core import requires
-requires("train", "torch", "fastprogress", user=__name__)
-import torch
-from fastprogress.fastprogress import progress_bar
-from .core import atomic_path, config_key, default_device, rank_device, rank_world
 
 # %% auto #0
 __all__ = ['SCHEDULE_FIELDS', 'CHECKPOINT_FORMAT', 'device_rank', 'check_settings', 'save_checkpoint', 'load_checkpoint',
            'train_loop']
+
+# %% ../nbs/02b_loop.ipynb #b00c0003r
+requires("train", "torch", "fastprogress", user=__name__)
+
+# %% ../nbs/02b_loop.ipynb #b00c0003h
+import torch
+from fastprogress.fastprogress import progress_bar
+from .core import atomic_path, config_key, default_device, rank_device, rank_world
 
 # %% ../nbs/02b_loop.ipynb #b00c0007
 def device_rank(device=None,  # "cpu", "cuda", "cuda:1", ...; default cuda when available

@@ -11,15 +11,19 @@ import pandas as pd
 from .sim import ACTION_DIM, FPS, PRIVILEGED, STATE_DIM, TASK_TEXT   # first: sets MUJOCO_GL for dm_control
 from .sim import AlohaEE, Progress, check_action, check_task, make_env, object_status
 from .core import requires
-requires("sim", "dm_control", user=__name__)
-from dm_control.rl import control
-from .core import atomic_dir
-from .data import SOURCES, load_chunks
-from .expert import Expert, ExpertConfig, Operator
 
 # %% auto #0
 __all__ = ['policy_view', 'check_chunk', 'rollout', 'HoldPolicy', 'collect', 'features', 'write_dataset', 'load_sim',
            'run_trials']
+
+# %% ../nbs/12b_rollout.ipynb #495821d1r
+requires("sim", "dm_control", user=__name__)
+
+# %% ../nbs/12b_rollout.ipynb #495821d1h
+from dm_control.rl import control
+from .core import atomic_dir
+from .data import SOURCES, load_chunks
+from .expert import Expert, ExpertConfig, Operator
 
 # %% ../nbs/12b_rollout.ipynb #b4bc68cf
 def policy_view(obs: dict) -> dict:

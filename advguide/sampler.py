@@ -8,15 +8,21 @@ import logging
 from pathlib import Path
 import numpy as np
 import pandas as pd
+from .core import requires
+
+# %% auto #0
+__all__ = ['log', 'RowSampler', 'policy_chunk', 'row_noise', 'row_batch', 'vla_chunks', 'processor_fingerprint', 'vla_sampler',
+           'load_chunks_file']
+
+# %% ../nbs/03a_sampler.ipynb #d913b71er
+requires("train", "torch", user=__name__)
+
+# %% ../nbs/03a_sampler.ipynb #d913b71eh
 import torch
 from .actor import dataset_identity
 from .core import array_fingerprint, cached, config_key
 from .data import DatasetError
 from .embed import policy_fingerprint
-
-# %% auto #0
-__all__ = ['log', 'RowSampler', 'policy_chunk', 'row_noise', 'row_batch', 'vla_chunks', 'processor_fingerprint', 'vla_sampler',
-           'load_chunks_file']
 
 # %% ../nbs/03a_sampler.ipynb #ed7733de
 class RowSampler:

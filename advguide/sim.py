@@ -5,10 +5,20 @@
 # %% ../nbs/12_sim.ipynb #e0415af5
 from __future__ import annotations
 import os
-os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must be set before dm_control / mujoco load
 import numpy as np
 from .core import requires
+
+# %% auto #0
+__all__ = ['FPS', 'ACTION_DIM', 'STATE_DIM', 'TASK_NAMES', 'SUBTASKS', 'TASK_TEXT', 'MAX_STEPS', 'WORKSPACE', 'MAX_SPEED',
+           'MAX_TURN', 'PRIVILEGED', 'PHASE_SPLIT', 'LOST', 'HOME', 'check_task', 'qmul', 'qconj', 'qaxis', 'qrot',
+           'qangle', 'qtoward', 'yaw_of', 'ee_pose', 'AlohaEE', 'check_action', 'make_env', 'advance',
+           'completed_subtasks', 'object_status', 'Progress']
+
+# %% ../nbs/12_sim.ipynb #e0415af5r
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must be set before dm_control / mujoco load
 requires("sim", "gymnasium", "dm_control", "gym_aloha", user=__name__)
+
+# %% ../nbs/12_sim.ipynb #e0415af5h
 import gymnasium as gym
 from gymnasium import spaces
 from dm_control import mujoco
@@ -17,12 +27,6 @@ from gym_aloha.constants import ASSETS_DIR, DT
 from gym_aloha.tasks.sim_end_effector import TransferCubeEndEffectorTask, InsertionEndEffectorTask
 from gym_aloha.utils import sample_box_pose, sample_insertion_pose
 from fastcore.basics import patch
-
-# %% auto #0
-__all__ = ['FPS', 'ACTION_DIM', 'STATE_DIM', 'TASK_NAMES', 'SUBTASKS', 'TASK_TEXT', 'MAX_STEPS', 'WORKSPACE', 'MAX_SPEED',
-           'MAX_TURN', 'PRIVILEGED', 'PHASE_SPLIT', 'LOST', 'HOME', 'check_task', 'qmul', 'qconj', 'qaxis', 'qrot',
-           'qangle', 'qtoward', 'yaw_of', 'ee_pose', 'AlohaEE', 'check_action', 'make_env', 'advance',
-           'completed_subtasks', 'object_status', 'Progress']
 
 # %% ../nbs/12_sim.ipynb #80311bd0
 FPS = 50  # control rate, Hz (gym-aloha's DT = 0.02 s)

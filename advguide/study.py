@@ -9,6 +9,17 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 import numpy as np
 import pandas as pd
+from .core import requires
+
+# %% auto #0
+__all__ = ['MAIN', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS', 'StudyConfig',
+           'tiny_study', 'seeds', 'stage_key', 'stage_path', 'diagnose', 'stage_data', 'critic_config', 'stage_critics',
+           'condition_z', 'stage_actors', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'findings']
+
+# %% ../nbs/13_study.ipynb #8aaab858r
+requires("train", "torch", user=__name__)
+
+# %% ../nbs/13_study.ipynb #8aaab858h
 import torch
 from .core import atomic_path, cached, config_key, data_fingerprint, made_seconds, process_map, stage_timer
 from .embed import ChunkFeatures, BlobEncoder, chunk_obs
@@ -20,11 +31,6 @@ from .diagnostics import eta_squared_ci, gt_labels, screen
 from .actor import ActorConfig, ActorData, Actor, train_actor, frame_samples, ActorPolicy, save_actor, load_actor
 from .trials import alignment, load_trials
 from . import expert, rollout, sim
-
-# %% auto #0
-__all__ = ['MAIN', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS', 'StudyConfig',
-           'tiny_study', 'seeds', 'stage_key', 'stage_path', 'diagnose', 'stage_data', 'critic_config', 'stage_critics',
-           'condition_z', 'stage_actors', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'findings']
 
 # %% ../nbs/13_study.ipynb #bca2e145
 MAIN = ("SFT Init", "DAgger", "Weight", "Filter")  # the Stage III conditions (Table III)
