@@ -85,12 +85,26 @@ def stamps(folder: Path) -> dict:
     "Modification time (ns) of each file directly in `folder`."
     return {p: p.stat().st_mtime_ns for p in folder.glob("*") if p.is_file()} if folder.is_dir() else {}
 
+KERNEL_ENV = {"HF_HUB_OFFLINE": "1", "MPLBACKEND": "Agg", "PYDEVD_DISABLE_FILE_VALIDATION": "1",
+              "TQDM_DISABLE": "1"}  # the kernel's environment (set unless already set): offline, no GUI, no progress bars in a batch log
+
+def kernel_config():
+    "nbclient settings for papermill: the kernel on local IPC sockets (a TCP kernel warns that it is unencrypted; IPC is local-only)."
+    from traitlets.config import Config
+    return Config({"KernelManager": {"transport": "ipc"}})
+
+def execute_notebook(nb: Path, params: dict, out: Path, kernel: str = "python3"):
+    "Execute `nb` with papermill into `out` (cwd: the repository) on an IPC kernel, without progress bars; returns the notebook."
+    import papermill as pm
+    return pm.execute_notebook(str(nb), str(out), parameters=params, kernel_name=kernel, cwd=str(ROOT), progress_bar=False,
+                               config=kernel_config())
+
 def execute(nb: Path, params: dict, out: Path, kernel: str) -> float:
     "Run one notebook with papermill; on failure print the error and the executed copy, and exit 1."
     import papermill as pm
     out.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
-    try: pm.execute_notebook(str(nb), str(out), parameters=params, kernel_name=kernel, cwd=str(ROOT), progress_bar=False)
+    try: execute_notebook(nb, params, out, kernel)
     except pm.PapermillExecutionError as e:
         sys.stderr.write(f"\nFAILED: {nb.relative_to(ROOT)} {params or ''}\n{e.ename}: {e.evalue}\nexecuted copy with the traceback: {out}\n")
         sys.exit(1)
@@ -127,7 +141,7 @@ def main(argv=None):
         return
     venv_bin = str(Path(sys.executable).parent)
     os.environ["PATH"] = venv_bin + os.pathsep + os.environ.get("PATH", "")      # the kernel and its tools from the venv
-    for k, v in (("HF_HUB_OFFLINE", "1"), ("MPLBACKEND", "Agg"), ("PYDEVD_DISABLE_FILE_VALIDATION", "1")): os.environ.setdefault(k, v)
+    for k, v in KERNEL_ENV.items(): os.environ.setdefault(k, v)
     total = time.time()
     for i, (nb, p, out) in enumerate(runs, 1):
         print(f"[{i}/{len(runs)}] {nb.relative_to(ROOT)} {p or '(defaults)'}", flush=True)

@@ -17,11 +17,11 @@ from .advantage import CONFIGS
 from .trials import CONDITIONS, TASKS, round_half_up
 
 # %% auto #0
-__all__ = ['CALIBRATIONS', 'CRITICS', 'ADVANTAGES', 'DIAGNOSTICS', 'DIAGNOSTIC_LABELS', 'RED', 'GREEN', 'MARKERS',
-           'METRIC_GROUPS', 'ABLATIONS', 'ABLATION_KINDS', 'ABLATION_DIAGNOSTICS', 'config_name', 'palette',
-           'set_style', 'save_figure', 'bold_cells', 'to_latex', 'Table', 'save_csv', 'save_table', 'table2', 'table3',
-           'with_column', 'reported_ranges', 'plot_rq1', 'strip', 'sample_strips', 'ablation_diagnostics',
-           'plot_ablation', 'figures_root']
+__all__ = ['CALIBRATIONS', 'CRITICS', 'ADVANTAGES', 'DIAGNOSTICS', 'DIAGNOSTIC_LABELS', 'UNIT_NAMES', 'RED', 'GREEN', 'MARKERS',
+           'METRIC_GROUPS', 'ABLATIONS', 'ABLATION_KINDS', 'ABLATION_DIAGNOSTICS', 'REFERENCE', 'OVERVIEW',
+           'config_name', 'palette', 'set_style', 'save_figure', 'bold_cells', 'to_latex', 'Table', 'save_csv',
+           'save_table', 'plot_table', 'table2', 'table3', 'with_column', 'reported_ranges', 'plot_rq1', 'strip',
+           'sample_strips', 'ablation_diagnostics', 'ablation_labels', 'plot_ablation', 'plot_overview', 'figures_root']
 
 # %% ../nbs/11_figures.ipynb #28a8beca
 CALIBRATIONS = ("Raw", "Global", "Temporal", "Value")  # Table II rows: the calibration rules in the paper's order
@@ -30,6 +30,7 @@ ADVANTAGES = ("Q-V", "n-step TD")  # the advantage constructions
 DIAGNOSTICS = ("R_int", "R_prog")  # the diagnostics figure's rows
 DIAGNOSTIC_LABELS = {"R_int": r"$R_{\mathrm{int}}$", "R_prog": r"$R_{\mathrm{prog}}$", "R_prog (VLM)": r"$R_{\mathrm{prog}}$, VLM segments",
                      "GT": "ground-truth AUC"}  # x labels of the rows (GT: a simulator's ground truth)
+UNIT_NAMES = {"R_int": "takeover events", "R_prog": "pairs", "R_prog (VLM)": "pairs", "GT": "units"}  # what a row's `units` count
 RED, GREEN = (255, 51, 51), (102, 255, 102)  # the paper's colours of the worse / better example of a pair (RGB)
 MARKERS = {"Q-V": "s", "n-step TD": "o"}  # marker per advantage construction in the diagnostics figure
 
@@ -229,6 +230,60 @@ def save_table(df,  # a numeric DataFrame, or a `Table` (whose settings are the 
     out = Path(out_dir)
     return [save_csv(csv, name, out, index=True), _write_text(out / f"{name}.tex", tex)]
 
+# %% ../nbs/11_figures.ipynb #9dce12bb
+def _rule(ax, y: float, x0: float, x1: float, lw: float):
+    "A horizontal table rule from x0 to x1 at height y (axes in inches)."
+    ax.plot([x0, x1], [y, y], color="black", lw=lw, solid_capstyle="butt")
+
+def plot_table(t: Table,  # a table from `table2`, `table3` or `with_column`, or a bare frame wrapped in `Table`
+               title: str | None = None,  # a title above the table
+               col_width: float | None = None,  # inches per value column; default 0.7 (0.95 with intervals)
+               label_width: float = 1.4,  # inches of the row-label column
+               fontsize: float = 8,  # size of values and labels (intervals: 75 % of it)
+              ):
+    "The table as a matplotlib figure: booktabs rules, bold as in its LaTeX, '[low, high]' under each value with an interval."
+    v = t.values
+    mask = bold_cells(v, t.bold, t.digits)
+    has = lambda f, i, j: f is not None and np.isfinite(f.iat[i, j])
+    iv = any(has(t.low, i, j) and has(t.high, i, j) for i in range(v.shape[0]) for j in range(v.shape[1]))
+    w, rh, hh = col_width or (0.95 if iv else 0.7), 0.42 if iv else 0.26, 0.26
+    multi = v.columns.nlevels > 1
+    top = 0.32 if title else 0.04
+    W, H = label_width + w * v.shape[1], top + hh * (2 if multi else 1) + rh * v.shape[0] + 0.08
+    fig = plt.figure(figsize=(W, H))
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.set_axis_off()
+    ax.set_xlim(0, W)
+    ax.set_ylim(H, 0)
+    if title: ax.text(W / 2, top / 2, title, ha="center", va="center", fontsize=fontsize + 1, fontweight="bold")
+    _rule(ax, top, 0, W, 1.0)
+    y, xc = top, [label_width + w * (j + 0.5) for j in range(v.shape[1])]
+    if multi:
+        groups = list(v.columns.get_level_values(0))
+        at = 0
+        for g, n in [(g, sum(1 for _ in run)) for g, run in itertools.groupby(groups)]:
+            x0, x1 = label_width + w * at, label_width + w * (at + n)
+            ax.text((x0 + x1) / 2, y + hh / 2, str(g), ha="center", va="center", fontsize=fontsize)
+            _rule(ax, y + hh - 0.02, x0 + 0.06, x1 - 0.06, 0.5)
+            at += n
+        y += hh
+    ax.text(0.06, y + hh / 2, str(v.index.name or ""), ha="left", va="center", fontsize=fontsize)
+    for x, c in zip(xc, v.columns.get_level_values(-1)): ax.text(x, y + hh / 2, str(c), ha="center", va="center", fontsize=fontsize)
+    y += hh
+    _rule(ax, y, 0, W, 0.6)
+    for i, lab in enumerate(v.index):
+        ax.text(0.06, y + rh / 2, str(lab), ha="left", va="center", fontsize=fontsize, fontweight="bold")
+        for j, x in enumerate(xc):
+            both = has(t.low, i, j) and has(t.high, i, j)
+            ax.text(x, y + (rh * 0.36 if both else rh / 2), _num(v.iat[i, j], t.digits), ha="center", va="center", fontsize=fontsize,
+                    fontweight="bold" if mask.iat[i, j] else "normal")
+            if both:
+                ax.text(x, y + rh * 0.74, f"[{_num(t.low.iat[i, j], t.digits)}, {_num(t.high.iat[i, j], t.digits)}]", ha="center",
+                        va="center", fontsize=fontsize * 0.75, color="0.3")
+        y += rh
+    _rule(ax, y, 0, W, 1.0)
+    return fig
+
 # %% ../nbs/11_figures.ipynb #d7776ac2
 def table2(df: pd.DataFrame,  # η²: wide (calibration + one column per task [+ Mean]) or tidy (calibration, task, eta2)
            tasks=None,  # task columns in order; default: as given
@@ -337,6 +392,14 @@ def _rq1_panel(ax, d: pd.DataFrame, names: list, band=None):
     ax.set_xticks([0, 0.25, 0.5, 0.75, 1.0])
     ax.set_ylim(len(names) - 0.5, -0.5)
 
+# %% ../nbs/11_figures.ipynb #06809316
+def _rq1_xlabel(diag: str, d: pd.DataFrame) -> str:
+    "A row's x label, with its unit count (n, or the range over configurations) when `d` has a `units` column."
+    if "units" not in d.columns or d.units.isna().all(): return DIAGNOSTIC_LABELS[diag]
+    lo, hi = int(d.units.min()), int(d.units.max())
+    n = f"{lo}" if lo == hi else f"{lo}–{hi}"
+    return f"{DIAGNOSTIC_LABELS[diag]}  (n = {n} {UNIT_NAMES.get(diag, 'units')})"
+
 # %% ../nbs/11_figures.ipynb #35f3cb85
 def plot_rq1(df: pd.DataFrame,  # tidy: task, critic, advantage, diagnostic, value, low, high
              reported: dict | None = None,  # {diagnostic: (low, high)} band to overlay, e.g. `reported_ranges(...)`
@@ -366,7 +429,7 @@ def plot_rq1(df: pd.DataFrame,  # tidy: task, critic, advantage, diagnostic, val
             ax = axes[i, j]
             _rq1_panel(ax, d[(d.diagnostic == diag) & (d.task == task)], names, (reported or {}).get(diag))
             if i == 0: ax.set_title(task)
-            ax.set_xlabel(DIAGNOSTIC_LABELS[diag])
+            ax.set_xlabel(_rq1_xlabel(diag, d[(d.diagnostic == diag) & (d.task == task)]))
         axes[i, 0].set_yticks(range(len(names)), names)
     handles = [matplotlib.lines.Line2D([], [], ls="--", color="0.35", lw=0.9, label="chance (0.5)")]
     if reported: handles.append(matplotlib.patches.Patch(color="0.88", label=reported_label))
@@ -396,11 +459,11 @@ def strip(frames,  # uint8 frames (k, H, W, 3) in temporal order
     return out
 
 # %% ../nbs/11_figures.ipynb #5ecf5d4a
-def sample_strips(pairs: list,  # dicts: kind ("intervention" or "progress"), title, red and green frames (3, H, W, 3)
+def sample_strips(pairs: list,  # dicts: kind ("intervention" or "progress"), title, red and green frames (3, H, W, 3) [, red_adv, green_adv]
                   strip_width: float = 2.6,  # inches per strip
                   labels=None,  # column headings {(kind, "red"|"green"): text}; default: the paper's roles
                  ):
-    "The sample-pairs figure: per pair a red and a green strip of three frames; intervention pairs on the left, progress pairs on the right."
+    "The sample-pairs figure: per pair a red and a green strip of three frames (with its advantage when given); interventions left, progress right."
     kinds = ("intervention", "progress")
     bad = [p.get("kind") for p in pairs if p.get("kind") not in kinds]
     if bad: raise ValueError(f"sample_strips: unknown kind {bad[0]!r}; use 'intervention' or 'progress'")
@@ -420,6 +483,9 @@ def sample_strips(pairs: list,  # dicts: kind ("intervention" or "progress"), ti
             p = by[kind][row]
             ax.imshow(strip(p[c], RED if c == "red" else GREEN), interpolation="nearest")
             if c == "red": ax.text(0, -0.04, p.get("title", ""), transform=ax.transAxes, ha="left", va="top", fontsize=7)
+            if p.get(f"{c}_adv") is not None:
+                ax.text(1, -0.04, f"A = {p[f'{c}_adv']:+.3f}", transform=ax.transAxes, ha="right", va="top", fontsize=7.5,
+                        fontweight="bold", color=np.array(RED if c == "red" else GREEN) / 255 * (1 if c == "red" else 0.6))
             if row == 0:
                 color = np.array(RED if c == "red" else GREEN) / 255 * (0.8 if c == "green" else 1)
                 ax.set_title(labels[(kind, c)], fontsize=8, color=color)
@@ -431,56 +497,69 @@ def sample_strips(pairs: list,  # dicts: kind ("intervention" or "progress"), ti
 # fig:ablation's conditions, in the paper's order
 ABLATIONS = ("Weight · IQL Q-V", "Weight · SARSA Q-V", "Weight · ALOE Q-V", "Weight", "Weight · Global", "Weight · Temporal")
 ABLATION_KINDS = ("construction", "reference", "calibration")  # what an ablation condition changes (ablation.csv's `kind`)
-ABLATION_DIAGNOSTICS = {"construction": ("R_int", "R_prog"), "reference": ("R_int", "1-eta2", "R_prog"),
-                        "calibration": ("1-eta2",)}  # overlaid per kind
-_DIAG_STYLE = {"R_int": ("^", r"$R_{\mathrm{int}}$", -0.2), "1-eta2": ("D", r"$1-\eta^2$", 0.0),
-               "R_prog": ("v", r"$R_{\mathrm{prog}}$", 0.2)}  # marker, label, x offset
+ABLATION_DIAGNOSTICS = {"construction": ("R_int", "R_prog"), "reference": ("R_int", "eta2", "R_prog"),
+                        "calibration": ("eta2",)}  # drawn per kind
+REFERENCE = ("IQL", "n-step TD", "Value")  # the reference Weight condition's critic, advantage and calibration
+_DIAG_STYLE = {"R_int": ("^", r"$R_{\mathrm{int}}$"), "R_prog": ("v", r"$R_{\mathrm{prog}}$"),
+               "eta2": ("D", r"$\eta^2$ (own axis, lower is better)")}  # marker, legend label
 
 # %% ../nbs/11_figures.ipynb #2f26e2f5
 def ablation_diagnostics(diag: pd.DataFrame  # task, condition, kind, R_int, R_prog, eta2 (one row per task and condition)
                         ) -> pd.DataFrame:
-    "Tidy overlay points: task (incl. Mean), condition, kind, diagnostic (R_int, R_prog or 1-eta2 by kind), value."
+    "Tidy points: task (incl. Mean), condition, kind, diagnostic (R_int, R_prog or eta2 by kind), value."
     for c in ("task", "condition", "kind", "R_int", "R_prog", "eta2"):
         if c not in diag.columns: raise ValueError(f"ablation diagnostics: missing column {c!r} (have {list(diag.columns)})")
     bad = ~diag.kind.isin(ABLATION_KINDS)
     if bad.any(): raise ValueError(f"ablation diagnostics: unknown kind {diag.kind[bad].iloc[0]!r}; known: {list(ABLATION_KINDS)}")
     if diag.duplicated(["task", "condition"]).any(): raise ValueError("ablation diagnostics: a (task, condition) row appears twice")
-    d = diag[diag.task != "Mean"].assign(**{"1-eta2": 1 - diag.eta2.astype(float)}).reset_index(drop=True)
-    long = d.reset_index().melt(id_vars=["index", "task", "condition", "kind"], value_vars=["R_int", "1-eta2", "R_prog"], var_name="diagnostic")
+    d = diag[diag.task != "Mean"].reset_index(drop=True)
+    long = d.reset_index().melt(id_vars=["index", "task", "condition", "kind"], value_vars=["R_int", "eta2", "R_prog"], var_name="diagnostic")
     keep = [g in ABLATION_DIAGNOSTICS[k] for k, g in zip(long.kind, long.diagnostic)]
     out = long[keep].sort_values("index", kind="stable").drop(columns="index").reset_index(drop=True).astype({"value": float})
     mean = out.groupby(["condition", "kind", "diagnostic"], sort=False).value.mean().reset_index().assign(task="Mean")
     return pd.concat([out, mean[out.columns]], ignore_index=True)
 
+# %% ../nbs/11_figures.ipynb #5d8a864e
+def ablation_labels(conds: list,  # ablation conditions, in bar order
+                    diag: pd.DataFrame | None = None,  # diagnostics; with critic, advantage, calibration: the reference's construction
+                   ) -> list[str]:
+    "Tick labels: the changed stage of each ablation; for the reference, 'Weight (ref.)' and its critic, advantage and calibration."
+    ref = REFERENCE
+    cols = ("critic", "advantage", "calibration")
+    if diag is not None and set(cols) <= set(diag.columns) and (diag.condition == "Weight").any():
+        ref = tuple(diag.loc[diag.condition == "Weight", list(cols)].iloc[0])
+    return [f"Weight (ref.)\n{ref[0]} {ref[1]}, {ref[2]}" if k == "Weight" else k.replace("Weight · ", "") for k in conds]
+
 # %% ../nbs/11_figures.ipynb #0f997fbc
-def _ablation_panel(ax, c: pd.DataFrame, pts: pd.DataFrame, conds: list, kinds: dict, width: float = 0.38):
-    "One panel: progress and success bars with CI whiskers per condition, diagnostics as markers, dashed group separator."
+def _ablation_panel(ax, bottom, c: pd.DataFrame, pts: pd.DataFrame, conds: list, kinds: dict, width: float = 0.38):
+    "One panel: progress and success bars with CI whiskers, R_int / R_prog markers centred on each pair of bars, η² below."
     x = np.arange(len(conds))
     for m, off, col in (("progress", -width / 2, _tint(_CB["blue"], 0.5)), ("success", width / 2, _CB["blue"])):
         r = c[c.metric == m].set_index("condition").reindex(conds)
         err = np.nan_to_num(np.vstack([r["mean"] - r.low, r.high - r["mean"]]).clip(0))
         ax.bar(x + off, r["mean"], width, yerr=err, color=col, edgecolor="white", linewidth=0.5, label=f"task {m} (95% CI)",
                error_kw=dict(elinewidth=0.9, capsize=2, ecolor="0.2"), zorder=2)
-    for g, (mk, lab, dx) in _DIAG_STYLE.items():
+    for g, (mk, lab) in _DIAG_STYLE.items():
         p = pts[pts.diagnostic == g]
         if p.empty: continue
-        ax.scatter(x[[conds.index(k) for k in p.condition]] + dx, p.value, marker=mk, s=22, facecolor="white", edgecolor="black",
+        on = bottom if g == "eta2" else ax
+        on.scatter(x[[conds.index(k) for k in p.condition]], p.value, marker=mk, s=24, facecolor="white", edgecolor="black",
                    linewidth=0.9, zorder=4, label=lab)
     cal = [i for i, k in enumerate(conds) if kinds[k] == "calibration"]
-    if cal and cal[0] > 0: ax.axvline(cal[0] - 0.5, ls="--", lw=0.9, color="0.35", zorder=1)
-    short = [k.replace("Weight · ", "") if k != "Weight" else "Weight (ref.)" for k in conds]
-    ax.set_xticks(x, short, rotation=40, ha="right")
-    ax.set_xlim(-0.6, len(conds) - 0.4)
+    for a in (ax, bottom):
+        if cal and cal[0] > 0: a.axvline(cal[0] - 0.5, ls="--", lw=0.9, color="0.35", zorder=1)
+        a.set_xlim(-0.6, len(conds) - 0.4)
     ax.set_ylim(0, 1.08)
+    ax.tick_params(axis="x", labelbottom=False)
 
 # %% ../nbs/11_figures.ipynb #6bd6d5d6
 def plot_ablation(cells: pd.DataFrame,  # tidy trial outcomes: condition, metric (progress, success), task (incl. Mean), mean, low, high
                   diag: pd.DataFrame,  # offline diagnostics: task, condition, kind, R_int, R_prog, eta2 (data/sim/ablation.csv)
                   conditions=ABLATIONS,  # bar order (those present)
                   tasks=None,  # panel order; default: as in `cells` (Mean last)
-                  panel_size=(3.0, 2.8),  # width, height of one panel (inches)
+                  panel_size=(3.0, 2.8),  # width, height of one panel's rate axis (inches); the η² axis below is a third of it
                  ):
-    "The ablation figure: per task (and Mean) progress and success bars with 95% CIs per ablation condition, offline diagnostics overlaid."
+    "The ablation figure: per task (and Mean) progress and success bars with 95% CIs per condition, R_int / R_prog on them, η² below."
     for c in ("condition", "metric", "task", "mean", "low", "high"):
         if c not in cells.columns: raise ValueError(f"plot_ablation: missing column {c!r} in cells")
     bad = sorted(set(cells.condition) - set(conditions))
@@ -492,16 +571,68 @@ def plot_ablation(cells: pd.DataFrame,  # tidy trial outcomes: condition, metric
     pts = ablation_diagnostics(diag[diag.condition.isin(conds)])
     if tasks is None: tasks = [t for t in dict.fromkeys(cells.task) if t != "Mean"] + (["Mean"] if (cells.task == "Mean").any() else [])
     tasks = list(tasks)
-    fig, axes = plt.subplots(1, len(tasks), figsize=(panel_size[0] * len(tasks), panel_size[1] + 0.6), sharey=True, squeeze=False)
-    for ax, t in zip(axes[0], tasks):
-        _ablation_panel(ax, cells[cells.task == t], pts[pts.task == t], conds, kinds)
-        ax.set_title("Mean over tasks" if t == "Mean" else t)
-    axes[0, 0].set_ylabel("rate / diagnostic (higher is better)")
-    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig, axes = plt.subplots(2, len(tasks), figsize=(panel_size[0] * len(tasks), panel_size[1] * 4 / 3 + 1.3), sharey="row",
+                             sharex="col", squeeze=False, gridspec_kw=dict(height_ratios=(3, 1), hspace=0.08))
+    labels = ablation_labels(conds, diag)
+    for j, t in enumerate(tasks):
+        _ablation_panel(axes[0, j], axes[1, j], cells[cells.task == t], pts[pts.task == t], conds, kinds)
+        axes[1, j].set_xticks(np.arange(len(conds)), labels, rotation=40, ha="right")
+        axes[0, j].set_title("Mean over tasks" if t == "Mean" else t)
+    e = pts[pts.diagnostic == "eta2"].value                             # one zoomed η² range for the row (its axes are shared)
+    axes[1, 0].set_ylim(0, max(float(e.max()) * 1.3, 1e-3) if len(e) else 1)
+    axes[0, 0].set_ylabel("rate / ordering (higher is better)")
+    axes[1, 0].set_ylabel(r"$\eta^2$ (lower is better)")
+    handles, labs = axes[0, 0].get_legend_handles_labels()
+    h2, l2 = axes[1, 0].get_legend_handles_labels()
+    handles, labs = handles + h2, labs + l2
     handles.append(matplotlib.lines.Line2D([], [], ls="--", color="0.35", lw=0.9))
-    labels.append("construction | calibration")
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), frameon=False, bbox_to_anchor=(0.5, -0.01), fontsize=7)
-    fig.tight_layout(rect=(0, 0.07, 1, 1))
+    labs.append("construction | calibration")
+    fig.tight_layout(rect=(0, 0, 1, 0.9), h_pad=0.3)
+    fig.legend(handles, labs, loc="upper center", ncol=(len(labs) + 1) // 2, frameon=False, bbox_to_anchor=(0.5, 1.0), fontsize=7)
+    return fig
+
+# %% ../nbs/11_figures.ipynb #a4bede46
+OVERVIEW = (
+    dict(title="Data", subtitle="mixed-quality experience", module="advguide.data · embed",
+         lines=("demonstrations", "autonomous rollouts", "rollouts with human takeovers", "→ action chunks, features")),
+    dict(title="Stage I", subtitle="advantage construction", module="advguide.critic · advantage · diagnostics",
+         lines=("critics: IQL · SARSA · ALOE · MC", r"advantage: $Q-V$ · $n$-step TD", r"diagnostics: $R_{\mathrm{int}}$ (takeovers),",
+                r"$R_{\mathrm{prog}}$ (stalled vs advancing)")),
+    dict(title="Stage II", subtitle="advantage calibration", module="advguide.calibrate",
+         lines=("per source, grouped by:", "Raw · Global · Temporal · Value", r"$z=(u-\mu_g)\,/\,\max(\sigma_g, \sigma_{\min})$",
+                r"diagnostic: $\eta^2$ (sub-task share)")),
+    dict(title="Stage III", subtitle="advantage utilization", module="advguide.weights · actor · trials",
+         lines=("DAgger · Weight · Filter", r"$w=\exp(\mathrm{clip}(\beta z, \pm c))$", r"loss $\Sigma w\ell\,/\,\Sigma w$ (flow matching)",
+                "trials: task progress, success")),
+)  # the overview's boxes, left to right: title, subtitle, contents, the modules that implement it
+
+# %% ../nbs/11_figures.ipynb #ca3f03c3
+def plot_overview(boxes=OVERVIEW,  # dicts: title, subtitle, lines, module (left to right; the first is the input)
+                  size=(11.0, 3.0),  # figure size (inches)
+                 ):
+    "The overview of the three-stage study: a rounded box per stage with its choices and diagnostic, arrows between them."
+    if len(boxes) < 2: raise ValueError(f"plot_overview: need at least two boxes, got {len(boxes)}")
+    fig = plt.figure(figsize=size)
+    ax = fig.add_axes((0, 0, 1, 1))
+    ax.set_axis_off()
+    ax.set_xlim(0, size[0])
+    ax.set_ylim(0, size[1])
+    colors = [_CB["grey"], _CB["blue"], _CB["green"], _CB["orange"], _CB["pink"], _CB["brown"]]
+    gap, y0, h = 0.45, 0.42, size[1] - 0.62
+    w = (size[0] - 0.2 - gap * (len(boxes) - 1)) / len(boxes)
+    for i, b in enumerate(boxes):
+        x, col = 0.1 + i * (w + gap), colors[i % len(colors)]
+        ax.add_patch(matplotlib.patches.FancyBboxPatch((x, y0), w, h, boxstyle="round,pad=0,rounding_size=0.12", lw=1.4,
+                                                       edgecolor=col, facecolor=_tint(col, 0.88)))
+        ax.add_patch(matplotlib.patches.FancyBboxPatch((x, y0 + h - 0.62), w, 0.62, boxstyle="round,pad=0,rounding_size=0.12",
+                                                       lw=0, facecolor=col))
+        ax.text(x + w / 2, y0 + h - 0.22, b["title"], ha="center", va="center", color="white", fontsize=11, fontweight="bold")
+        ax.text(x + w / 2, y0 + h - 0.47, b["subtitle"], ha="center", va="center", color="white", fontsize=8.5)
+        for k, line in enumerate(b["lines"]):
+            ax.text(x + 0.12, y0 + h - 0.9 - 0.36 * k, line, ha="left", va="center", fontsize=8)
+        ax.text(x + w / 2, y0 - 0.18, b["module"], ha="center", va="center", fontsize=7, color="0.35", family="monospace")
+        if i: ax.add_patch(matplotlib.patches.FancyArrowPatch((x - gap + 0.06, y0 + h / 2), (x - 0.06, y0 + h / 2), arrowstyle="-|>",
+                                                              mutation_scale=14, lw=1.6, color="0.25"))
     return fig
 
 # %% ../nbs/11_figures.ipynb #37644b41

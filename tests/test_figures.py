@@ -2,7 +2,7 @@
 their outputs checked: figures (non-empty PNG and PDF), Table II's and Table III's numbers against the paper's, the
 Stage I CSV's shape and intervals; the simulated study's renderings from tiny fake CSVs in the data/sim schema (their
 tables' contents); and the runner .ci/figures.py (sweep and sim plans, failing loudly)."""
-import os, subprocess, sys
+import importlib.util, os, subprocess, sys
 from pathlib import Path
 import numpy as np
 import pandas as pd
@@ -11,22 +11,22 @@ from advguide.figures import ABLATIONS, CONFIGS, CALIBRATIONS
 from advguide.trials import TASKS, CONDITIONS, paper_root, round_half_up, wilson
 
 ROOT = Path(__file__).resolve().parents[1]
-NOTEBOOKS = ("table2_eta2", "table3_policy", "rq1_diagnostics", "sample_contrast", "ablation")
-DEFAULT_RUNS = NOTEBOOKS[:4]  # ablation's defaults read data/sim, which may or may not exist: tested on fake data below
+NOTEBOOKS = ("table2_eta2", "table3_policy", "rq1_diagnostics", "sample_contrast", "overview", "ablation")
+DEFAULT_RUNS = NOTEBOOKS[:5]  # ablation's defaults read data/sim, which may or may not exist: tested on fake data below
+_spec = importlib.util.spec_from_file_location("ci_figures", ROOT / ".ci" / "figures.py")
+runner = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(runner)  # .ci/figures.py: the same papermill settings as `make figures` (IPC kernel, its environment)
 SIM_TASKS = ("transfer", "insertion")
 SIM_CONDITIONS = (*CONDITIONS, *(c for c in ABLATIONS if c != "Weight"))
 
 def execute(notebook: str, out_dir: Path, **params) -> Path:
     "Run nbs/figures/<notebook>.ipynb under papermill (the venv's python3 kernel) with out_dir and `params`."
-    import papermill as pm
     out = out_dir / "_runs" / f"{params.get('name', notebook)}.ipynb"
     out.parent.mkdir(parents=True, exist_ok=True)
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("PATH", str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
-        mp.setenv("MPLBACKEND", "Agg")
-        mp.setenv("HF_HUB_OFFLINE", "1")
-        pm.execute_notebook(str(ROOT / "nbs" / "figures" / f"{notebook}.ipynb"), str(out), parameters={"out_dir": str(out_dir), **params},
-                            kernel_name="python3", cwd=str(ROOT), progress_bar=False)
+        for k, v in runner.KERNEL_ENV.items(): mp.setenv(k, v)
+        runner.execute_notebook(ROOT / "nbs" / "figures" / f"{notebook}.ipynb", {"out_dir": str(out_dir), **params}, out)
     return out
 
 @pytest.fixture(scope="module")
@@ -92,9 +92,29 @@ def test_rq1_has_seven_configurations_and_two_diagnostics(outputs):
     assert len(r) == 14 and set(r.diagnostic) == {"R_int", "R_prog"} and r.task.nunique() == 1
     assert set(zip(r.critic, r.advantage)) == set(CONFIGS) and not r.duplicated(["critic", "advantage", "diagnostic"]).any()
     assert ((r.low <= r.value) & (r.value <= r.high)).all() and r[["low", "value", "high"]].stack().between(0, 1).all()
-    assert (r.units >= 2).all() and (r.n_boot == 2000).all()
+    assert (r.n_boot == 2000).all()
     tex = (outputs / "rq1_diagnostics.tex").read_text()
     assert "0.639--0.773" in tex and "only in its figure image" in tex and r"\label{fig:rq1_diagnostics}" in tex
+
+def test_rq1_default_data_is_big_enough_for_informative_intervals(outputs):
+    r = pd.read_csv(outputs / "rq1_diagnostics.csv")
+    n = r.groupby("diagnostic").units.min()
+    assert n["R_int"] >= 100 and n["R_prog"] >= 100                     # >= 100 takeover events and >= 100 matched pairs
+    assert ((r.high - r.low) < 0.5).all() and not ((r.high - r.low) == 0).any()   # the 6-event example gave 0.17-1.0 and [1.0, 1.0]
+    tex = (outputs / "rq1_diagnostics.tex").read_text()
+    assert f"({n['R_int']} takeover events)" in tex and r"\texttt{advguide.synth}" in tex
+    assert str(ROOT) not in tex and "/tmp" not in tex                   # no machine path (the data is written to a scratch folder)
+
+def test_tables_are_also_figures(outputs):
+    for name in ("table2_eta2", "table3_policy"):
+        png, pdf = (outputs / f"{name}.png").read_bytes(), (outputs / f"{name}.pdf").read_bytes()
+        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000 and pdf[:5] == b"%PDF-"
+        assert r"\begin{tabular}" in (outputs / f"{name}.tex").read_text()   # the .tex stays the table, not a figure include
+
+def test_overview_renders(outputs):
+    check_figure(outputs, "overview")
+    tex = (outputs / "overview.tex").read_text()
+    assert r"\label{fig:teaser}" in tex and all(s in tex for s in ("Stage I ", "Stage II ", "Stage III "))
 
 def test_sample_contrast_pairs(outputs):
     check_figure(outputs, "sample_contrast")
@@ -106,6 +126,8 @@ def test_sample_contrast_pairs(outputs):
     # an intervention's policy window ends right before its takeover window starts
     iv = s[s.kind == "intervention"]
     assert (iv.red_frames.str.split().str[-1].astype(int) < iv.green_frames.str.split().str[0].astype(int)).all()
+    assert np.isfinite(s[["red_adv", "green_adv"]].to_numpy()).all()   # each strip's advantage, shown on the image
+    assert "mean advantage" in (outputs / "sample_contrast.tex").read_text()
 
 def fake_sim(d: Path, n_trials: int = 6) -> dict:
     "Tiny CSVs in the data/sim schema under `d` (rq1, eta2, trials, ablation); returns their paths."
@@ -209,7 +231,7 @@ def test_sim_ablation(sim):
     assert np.allclose(mean.loc[list(ABLATIONS), "R_prog"], diag.R_prog.groupby("condition").mean().loc[list(ABLATIONS)])
     assert mean.kind.tolist() == ["construction"] * 3 + ["reference"] + ["calibration"] * 2
     tex = (d / "ablation.tex").read_text()
-    assert r"\label{fig:ablation}" in tex and r"$1-\eta^2$" in tex and "higher is better" in tex
+    assert r"\label{fig:ablation}" in tex and r"$\eta^2$" in tex and "axis below" in tex and "higher is better" in tex
 
 def test_ablation_without_the_study(tmp_path):
     out = execute("ablation", tmp_path, trials_csv=str(tmp_path / "none" / "trials.csv"))
@@ -247,6 +269,7 @@ def test_runner_fails_loudly(tmp_path):
     r = subprocess.run([sys.executable, ".ci/figures.py", "--only", "table2_eta2", "-p", "eta2_csv", str(tmp_path / "missing.csv"),
                         "-p", "out_dir", str(tmp_path), "--runs-dir", str(tmp_path / "_runs")], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 1 and "FAILED: nbs/figures/table2_eta2.ipynb" in r.stderr and "FileNotFoundError" in r.stderr
+    assert "without encryption" not in r.stdout + r.stderr              # the kernel runs on IPC sockets, not plain TCP
     assert (tmp_path / "_runs" / "table2_eta2.ipynb").exists()          # the executed copy, with the traceback
     r = subprocess.run([sys.executable, ".ci/figures.py", "--only", "nope"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 1 and "no notebook 'nope'" in r.stderr
@@ -255,3 +278,17 @@ def test_figures_module_imports_without_torch():
     out = subprocess.run([sys.executable, "-c", "import sys, advguide.figures; print('torch' in sys.modules)"],
                          capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+def test_ablation_eta2_has_its_own_axis():
+    import matplotlib
+    matplotlib.use("Agg")
+    from advguide.figures import plot_ablation
+    kind = dict(zip(ABLATIONS, ["construction"] * 3 + ["reference"] + ["calibration"] * 2))
+    diag = pd.DataFrame([dict(task="A", condition=c, kind=kind[c], R_int=0.7, R_prog=0.8, eta2=0.01 + 0.005 * i) for i, c in enumerate(ABLATIONS)])
+    cells = pd.DataFrame([dict(condition=c, metric=m, task="A", mean=0.5, low=0.4, high=0.6) for c in ABLATIONS for m in ("progress", "success")])
+    fig = plot_ablation(cells, diag)
+    rates, eta = fig.axes
+    assert rates.get_ylim()[1] > 1 and eta.get_ylim()[1] < 0.05     # η² (0.01-0.035) zoomed on its own axis, not on the 0-1 rates
+    x = eta.collections[0].get_offsets()[:, 0]
+    assert list(x) == [3, 4, 5]                                       # reference and calibrations, centred on their bar pairs
+    assert "IQL n-step TD, Value" in [t.get_text() for t in eta.get_xticklabels()][3]
