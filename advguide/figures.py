@@ -10,11 +10,7 @@ from pathlib import Path
 from .core import atomic_path
 import numpy as np
 import pandas as pd
-import matplotlib
-import matplotlib.pyplot as plt
-import seaborn as sns
-from .advantage import CONFIGS
-from .trials import CONDITIONS, TASKS, round_half_up
+from .core import requires
 
 # %% auto #0
 __all__ = ['CALIBRATIONS', 'CRITICS', 'ADVANTAGES', 'DIAGNOSTICS', 'DIAGNOSTIC_LABELS', 'UNIT_NAMES', 'RED', 'GREEN', 'MARKERS',
@@ -22,6 +18,16 @@ __all__ = ['CALIBRATIONS', 'CRITICS', 'ADVANTAGES', 'DIAGNOSTICS', 'DIAGNOSTIC_L
            'config_name', 'palette', 'set_style', 'save_figure', 'bold_cells', 'to_latex', 'Table', 'save_csv',
            'save_table', 'plot_table', 'table2', 'table3', 'with_column', 'reported_ranges', 'plot_rq1', 'strip',
            'sample_strips', 'ablation_diagnostics', 'ablation_labels', 'plot_ablation', 'plot_overview', 'figures_root']
+
+# %% ../nbs/11_figures.ipynb #38abee99r
+requires("notebooks", "matplotlib", "seaborn", user=__name__)
+
+# %% ../nbs/11_figures.ipynb #38abee99h
+import matplotlib
+import matplotlib.pyplot as plt
+import seaborn as sns
+from .advantage import CONFIGS
+from .trials import CONDITIONS, TASKS, round_half_up
 
 # %% ../nbs/11_figures.ipynb #28a8beca
 CALIBRATIONS = ("Raw", "Global", "Temporal", "Value")  # Table II rows: the calibration rules in the paper's order
