@@ -630,6 +630,47 @@ case("study-stage-key-without-data", lambda ctx: _stage_key("critics"), ValueErr
 # ---- end analysis --------------------------------------------------------------------------------------------------
 
 
+# ---- commands: advguide construct (advguide.cli) -------------------------------------------------------------------
+def _construct(ctx, *args):
+    from advguide.cli import main
+    return main(["construct", *args, f"--output_dir={ctx.tmp('cli')}"])
+
+
+def _other_fps(ctx) -> Path:
+    "A copy of the example dataset that says it runs at 15 fps (lerobot refuses to merge it with the example)."
+    import json, shutil
+    def make():
+        root = ctx.tmp("fps15") / "ds"
+        shutil.copytree(ctx.example, root)
+        info = json.loads((root / "meta" / "info.json").read_text())
+        (root / "meta" / "info.json").write_text(json.dumps({**info, "fps": 15}))
+        return root
+    return ctx.memo("fps15", make)
+
+
+case("cli-no-datasets", lambda ctx: _construct(ctx), ValueError, "--datasets: no dataset given")
+case("cli-unknown-flag", lambda ctx: _construct(ctx, "--chunk_lenght=3"), ValueError, "unrecognized arguments: --chunk_lenght=3")
+case("cli-misspelled-dataset-field", lambda ctx: _construct(ctx, "--datasets=[{root: a, sorce: demo}]"), ValueError,
+     "The fields `sorce` are not valid for DatasetSpec")
+case("cli-bad-source-label", lambda ctx: _construct(ctx, "--datasets=[{root: a, source: demos}]"), ValueError,
+     "--datasets[0].source='demos': expected one of ['demo', 'rollout', 'takeover']")
+case("cli-unknown-critic", lambda ctx: _construct(ctx, "--datasets=[{root: a}]", "--compare_critics=[ppo]"), ValueError,
+     "--compare_critics='ppo': expected one of")
+case("cli-bad-critic-setting", lambda ctx: _construct(ctx, "--datasets=[{root: a}]", "--critic.gamma=2"), ValueError,
+     "gamma must be in [0, 1]")
+case("cli-dataset-listed-twice", lambda ctx: _construct(ctx, "--datasets=[{root: a}, {root: ./a}]"), ValueError,
+     "a dataset is listed twice")
+case("cli-missing-dataset", lambda ctx: _construct(ctx, "--datasets=[{root: /nowhere/ds, source: demo}]"), DatasetError,
+     "/nowhere/ds: not a LeRobot dataset")
+case("cli-merge-other-fps", lambda ctx: _construct(ctx, f"--datasets=[{{root: {ctx.example}}}, {{root: {_other_fps(ctx)}}}]"),
+     DatasetError, "lerobot cannot merge them")
+case("cli-unknown-command", lambda ctx: __import__("advguide.cli").cli.main(["constrcut"]), ValueError,
+     "unknown command 'constrcut'")
+
+
+# ---- end commands --------------------------------------------------------------------------------------------------
+
+
 @pytest.fixture(scope="module")
 def ctx(tmp_path_factory):
     return Ctx(tmp_path_factory)

@@ -79,18 +79,6 @@ def test_help_for_both_commands():
         with contextlib.redirect_stdout(buf), pytest.raises(SystemExit) as e: main([cmd, "--help"])
         assert e.value.code == 0 and flag in buf.getvalue()
 
-@pytest.mark.parametrize("args, match", [
-    (["--datasets=[{root: /nowhere/ds, source: demo}]"], "/nowhere/ds"),
-    (["--datasets=[{root: a, source: demos}]"], r"--datasets\[0\].source"),
-    (["--datasets=[{root: a, sorce: demo}]"], "sorce"),
-    (["--datasets=[{root: a}]", "--compare_critics=[ppo]"], "--compare_critics"),
-    (["--datasets=[{root: a}]", "--critic.method=ppo"], "ppo"),
-    (["--chunk_lenght=3"], "chunk_lenght"),
-    ([], "--datasets: no dataset"),
-])
-def test_bad_arguments_are_named(tmp_path, args, match):
-    with pytest.raises(ValueError, match=match): main(["construct", *args, f"--output_dir={tmp_path}"])
-
 def test_example_with_the_installed_command(tmp_path):
     "The console script on the bundled example: the weights file and report; a bad dataset is one error line, exit status 2."
     exe = shutil.which("advguide", path=os.path.dirname(sys.executable)) or shutil.which("advguide")
