@@ -43,7 +43,7 @@ def check_outputs(out: Path, root: Path):
     page = (out / "report.html").read_text()
     imgs = re.findall(r'src="(report/[^"]+\.png)"', page)
     assert {"report/advantages.png", "report/weights.png", "report/episodes.png"} <= set(imgs)
-    assert all((out / i).is_file() for i in imgs)
+    assert all((out / i).is_file() for i in imgs) and not list((out / "cache").glob("*.ckpt"))  # no checkpoint left
     assert 'class="dataframe diagnostics"' in page and "R_int" in page and "95% CI" in page
     return frames, meta
 
