@@ -61,6 +61,13 @@ def test_merged_cached_and_recomputed(tmp_path, inputs):
     lens = pd.Series({e["episode_index"]: e["length"] for e in eps})
     assert frames.groupby("episode_index").size().sort_index().tolist() == lens.sort_index().tolist()
 
+    import torch
+    from advguide.lerobot import AdvantageWeighter                                    # what advguide train reads
+    w = AdvantageWeighter.from_file(out / "weights.parquet", root, chunk_size=10).compute_batch_weights(
+        {"index": torch.tensor([0, len(frames) - 1])})
+    w = w[0]                                                                          # (weights, stats)
+    assert torch.isfinite(w).all() and (w > 0).all()
+
     again = construct(*args)                                                          # nothing changed: every stage reused
     assert {k: v for k, v in again.items() if v != "written"} == {k: "cached" for k in first if first[k] != "written"}
     changed = construct(*args, "--critic.updates=25")                                 # a critic setting: critics onward
