@@ -18,6 +18,8 @@ RECORD = NBS / "outputs.json"
 SKIP_FLAGS = {"slow"}                                              # settings.ini tst_flags: cells nbdev_test skips
 DIRECTIVE = re.compile(r"^\s*#\s*\|\s*(\S+)\s*(.*)$")
 TMP = re.compile(r"/tmp/[A-Za-z0-9_.-]+")
+STAMP = re.compile(r"\d{8}T\d{6}")                                 # a file name's time stamp: differs every run
+BAR = re.compile(r"[█▏▎▍▌▋▊▉]|\|\s*\d+/\d+ \[|\d+\.\d+% \[")           # a console progress bar's line
 
 
 def notebooks() -> list[Path]:
@@ -45,15 +47,22 @@ def skipped(src: str) -> bool:
 def scrub(text: str) -> str:
     "Output text without machine paths: the checkout's folder becomes '.', the home folder '~', temp folders /tmp/…."
     text = text.replace(str(ROOT), ".").replace(str(Path.home()), "~")
-    return TMP.sub("/tmp/…", text)
+    return STAMP.sub("<time>", TMP.sub("/tmp/…", text))
+
+
+def drop_bars(text: str) -> str:
+    "Stream text without console progress-bar lines (they are live feedback, not a result; the bar redraws with \\r)."
+    lines = [l.rsplit("\r", 1)[-1] for l in text.splitlines(keepends=True)]
+    return "".join(l for l in lines if not BAR.search(l))
 
 
 def _scrub_outputs(cell):
     for o in cell.get("outputs", []):
-        if "text" in o: o["text"] = scrub("".join(o["text"]) if isinstance(o["text"], list) else o["text"])
+        if "text" in o: o["text"] = drop_bars(scrub("".join(o["text"]) if isinstance(o["text"], list) else o["text"]))
         for k, v in (o.get("data") or {}).items():
             if k.startswith("text/"): o["data"][k] = scrub("".join(v) if isinstance(v, list) else v)
         if "traceback" in o: o["traceback"] = [scrub(t) for t in o["traceback"]]
+    cell["outputs"] = [o for o in cell.get("outputs", []) if o.get("output_type") != "stream" or o["text"].strip()]
 
 
 def execute(path: Path) -> str:
