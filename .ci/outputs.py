@@ -8,8 +8,8 @@ The record is `nbs/outputs.json`: notebook -> sha256 of its code cells' sources 
 `make test` runs `--check`, so a notebook whose code changed after its outputs were made fails with the fix (run
 `make outputs`), without executing anything. Outputs are scrubbed of machine paths (the checkout's folder, the home
 folder, temporary folders) before they are written."""
-import argparse, hashlib, json, os, re, sys
-from concurrent.futures import ProcessPoolExecutor
+import argparse, hashlib, json, os, re, subprocess, sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,7 +100,11 @@ def main(argv=None):
     ap.add_argument("paths", nargs="*", type=Path, help="notebooks (default: all)")
     ap.add_argument("--check", action="store_true", help="only check the record (no execution)")
     ap.add_argument("--workers", type=int, default=int(os.environ.get("ADVGUIDE_TEST_WORKERS", 2)))
+    ap.add_argument("--one", action="store_true", help=argparse.SUPPRESS)     # a worker: execute one notebook, print its hash
     a = ap.parse_args(argv)
+    if a.one:
+        print(execute(a.paths[0].resolve()))
+        return
     paths = [p.resolve() for p in a.paths] or notebooks()
     if a.check:
         bad = check(paths)
@@ -109,10 +113,14 @@ def main(argv=None):
         print(f"outputs current for {len(paths)} notebooks")
         return
     rec = json.loads(RECORD.read_text()) if RECORD.is_file() else {}
-    with ProcessPoolExecutor(a.workers) as ex:
-        for p, h in zip(paths, ex.map(execute, paths)):
+    def one(p: Path) -> str:                                   # each notebook in a fresh interpreter, as nbdev_test does
+        r = subprocess.run([sys.executable, __file__, "--one", str(p)], capture_output=True, text=True)
+        if r.returncode: sys.exit(f"{p.relative_to(ROOT)} failed:\n{r.stderr[-4000:]}")
+        print(f"executed {p.relative_to(ROOT)}", flush=True)
+        return r.stdout.strip().splitlines()[-1]
+    with ThreadPoolExecutor(a.workers) as ex:
+        for p, h in zip(paths, ex.map(one, paths)):
             rec[str(p.relative_to(ROOT))] = h
-            print(f"executed {p.relative_to(ROOT)}", flush=True)
     tmp = RECORD.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(dict(sorted(rec.items())), indent=1) + "\n")
     tmp.replace(RECORD)
