@@ -287,11 +287,12 @@ def _features_of(root, table, encoder, cameras, C, cache_dir, fp, state_key, act
     if cache_dir is not None and cams:
         key = f"{fp or data_fingerprint(root)}-{hashlib.sha256(idx.tobytes()).hexdigest()[:12]}-{encoder.name}"
     embs, n = [], len(idx)
-    bar = progress_bar(range(n * len(cams)), display=display and n * len(cams) > 0, leave=False)   # frames, all cameras
-    bar.update(0)
+    bar = progress_bar(range(n * len(cams)), leave=False) if display and n * len(cams) else None  # frames, all cameras
+    if bar is not None: bar.update(0)
     for j, cam in enumerate(cams):
         path = Path(cache_dir) / f"{key}-{cam}.npy" if key is not None else None
-        make = lambda: encode_frames(root, idx, cam, encoder, tick=lambda k: bar.update(j * n + k))
+        tick = (lambda k: bar.update(j * n + k)) if bar is not None else None
+        make = lambda: encode_frames(root, idx, cam, encoder, tick=tick)
         embs.append(_cached(path, make, (n, encoder.dim)))
     st, ac, mask = _state_actions(root, table, C, sk, ak)
     images = np.stack(embs, 1) if embs else np.zeros((len(idx), 0, encoder.dim), np.float32)
