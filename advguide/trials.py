@@ -16,8 +16,8 @@ from .diagnostics import check_boot
 # %% auto #0
 __all__ = ['CONDITIONS', 'TASKS', 'TERMINATIONS', 'TRIAL_COLUMNS', 'SCHEDULE_COLUMNS', 'CONTRASTS', 'LOWER_IS_BETTER',
            'paper_root', 'load_trials', 'simulate_trials', 'wilson', 'trial_table', 'Contrast', 'contrast',
-           'contrast_table', 'holm', 'exact_tests', 'success_glm', 'Alignment', 'alignment', 'round_half_up',
-           'reconstruct_table3', 'write_table3_trials']
+           'contrast_table', 'holm', 'exact_tests', 'paired_test', 'hierarchical_mean', 'success_glm', 'Alignment',
+           'alignment', 'round_half_up', 'reconstruct_table3', 'write_table3_trials']
 
 # %% ../nbs/10_trials.ipynb #10ee1aca
 CONDITIONS = ("SFT Init", "DAgger", "Weight", "Filter")  # the Stage III conditions, in the paper's order
@@ -327,6 +327,52 @@ def exact_tests(trials: pd.DataFrame,  # validated trial records
         rows.append(dict(contrast=f"{a} − {b}", a=a, b=b, task=t, k_a=ka, n_a=na, k_b=kb, n_b=nb, odds_ratio=float(odds), p=float(p)))
     out = pd.DataFrame(rows)
     return out.assign(p_holm=holm(out.p), test=test)
+
+# %% ../nbs/10_trials.ipynb #21178a8a
+def paired_test(trials: pd.DataFrame,  # validated trial records with `init_id`
+                a: str,  # condition
+                b: str,  # condition subtracted
+                metric: str = "success",  # "success" (exact McNemar) or "progress" (Wilcoxon signed-rank)
+                task: str | None = None,  # one task, or None: the pairs of every task together
+               ) -> dict:
+    "Two-sided paired test of a − b over the (task, init_id) pairs: n_pairs, mean difference, p and the test's name."
+    from scipy.stats import binomtest, wilcoxon
+    if metric not in ("progress", "success"): raise ValueError(f"metric: expected 'progress' or 'success', got {metric!r}")
+    d = trials if task is None else trials[trials.task == task]
+    da, db = d[d.condition == a], d[d.condition == b]
+    for c, dc in ((a, da), (b, db)):
+        if dc.empty: raise ValueError(f"condition: no trials of {c!r}" + (f" on task {task!r}" if task is not None else ""))
+    m, why = _matched(da, db, metric)
+    if m is None: raise ValueError(f"init_id: cannot pair {a!r} with {b!r}: {why} (paired_test needs one schedule)")
+    diff = (m.a - m.b).to_numpy(float)
+    if metric == "success":
+        up, down = int((diff > 0).sum()), int((diff < 0).sum())
+        p, test = (binomtest(up, up + down, 0.5).pvalue if up + down else 1.0), "exact McNemar"
+    else:
+        p, test = (wilcoxon(diff[diff != 0]).pvalue if (diff != 0).any() else 1.0), "Wilcoxon signed-rank"
+    return dict(a=a, b=b, metric=metric, task="all" if task is None else task, n_pairs=len(diff), diff=float(diff.mean()),
+                p=float(p), test=test)
+
+# %% ../nbs/10_trials.ipynb #42a05d27
+def hierarchical_mean(x,  # per-unit values (trials or paired differences)
+                      group,  # per-unit seed (the upper level)
+                      n_boot: int = 2000, level: float = 0.95, seed: int = 0,  # bootstrap settings
+                     ) -> CI:
+    "Two-level bootstrap CI of the mean of group means: groups resampled, then units within each drawn group."
+    check_boot(n_boot, level)
+    x, group = np.asarray(x, np.float64), np.asarray(group)
+    if x.ndim != 1 or len(x) != len(group): raise ValueError(f"x and group must be 1-D and aligned, got {x.shape} and {group.shape}")
+    if not np.isfinite(x).all(): raise ValueError(f"x has NaN or inf at unit {int(np.flatnonzero(~np.isfinite(x))[0])}")
+    if not len(x): raise ValueError("hierarchical_mean: need at least one unit")
+    vals = [x[group == g] for g in pd.unique(group)]
+    rng, G = np.random.default_rng(seed), len(vals)
+    means = np.stack([v[rng.integers(0, len(v), (n_boot, G, len(v)))].mean(-1) for v in vals])   # (group, boot, draw slot)
+    pick = rng.integers(0, G, (n_boot, G))
+    boot = means[pick, np.arange(n_boot)[:, None], np.arange(G)[None]].mean(1)
+    alpha = (1 - level) / 2
+    pct = tuple(float(q) for q in np.quantile(boot, [alpha, 1 - alpha]))
+    stat = float(np.mean([v.mean() for v in vals]))
+    return CI(stat, pct[0], pct[1], "percentile", pct, (np.nan, np.nan), level, n_boot, "groups, then units within groups", len(x), seed)
 
 # %% ../nbs/10_trials.ipynb #5adf0beb
 def _separated(X: np.ndarray, y: np.ndarray) -> np.ndarray:
