@@ -4,7 +4,7 @@
 
 # %% ../nbs/13_study.ipynb #8aaab858
 from __future__ import annotations
-import functools, json, multiprocessing as mp, time
+import functools, itertools, json, multiprocessing as mp, time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 import numpy as np
@@ -12,9 +12,12 @@ import pandas as pd
 from .core import requires
 
 # %% auto #0
-__all__ = ['MAIN', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS', 'StudyConfig',
-           'tiny_study', 'seeds', 'stage_key', 'stage_path', 'diagnose', 'stage_data', 'critic_config', 'stage_critics',
-           'condition_z', 'stage_actors', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'findings']
+__all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS',
+           'REGIME', 'SEED_FILES', 'TRIAL_FINDINGS', 'StudyConfig', 'tiny_study', 'seeds', 'stage_key', 'stage_path',
+           'diagnose', 'select_construction', 'oracle_advantage', 'regime_check', 'stage_data', 'critic_config',
+           'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'stage_actors', 'n_trials_of', 'stage_trials',
+           'ablation_rows', 'run_task', 'run_study', 'run_seed', 'seed_level', 'seed_table', 'pool_seeds',
+           'trial_findings', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -27,19 +30,21 @@ from .critic import CriticConfig, train_critic, critic_outputs
 from .advantage import CONFIGS, construct
 from .calibrate import RULES, calibrate_chunks
 from .segment import segments_from_stages, vlm_segments, vlm_summary, VLM_COLUMNS
-from .diagnostics import eta_squared_ci, gt_labels, screen
+from .diagnostics import eta_squared_ci, gt_labels, horizon_sweep, screen
 from .actor import ActorConfig, ActorData, Actor, train_actor, frame_samples, ActorPolicy, save_actor, load_actor
-from .trials import alignment, load_trials
+from .trials import alignment, hierarchical_mean, holm, load_trials, paired_test
 from . import expert, rollout, sim
 
 # %% ../nbs/13_study.ipynb #bca2e145
 MAIN = ("SFT Init", "DAgger", "Weight", "Filter")  # the Stage III conditions (Table III)
+CONTROLS = ("Weight · Oracle", "SFT-continued")  # Weight with the simulator's progress as the advantage; SFT's extra updates
+SCREENED = "Weight · Screened"  # Weight with the construction and calibration the study's own Stage I/II screening selects
 ABLATIONS = {  # Weight ablations: condition -> (critic, advantage, calibration); the reference is IQL n-step TD + Value
     "Weight · IQL Q-V": ("IQL", "Q-V", "value"), "Weight · SARSA Q-V": ("SARSA", "Q-V", "value"),
     "Weight · ALOE Q-V": ("ALOE", "Q-V", "value"), "Weight · Global": ("IQL", "n-step TD", "global"),
     "Weight · Temporal": ("IQL", "n-step TD", "temporal")}
 REFERENCE = ("IQL", "n-step TD", "value")  # the construction and calibration carried into Stage III (the paper's choice)
-STUDY_CONDITIONS = MAIN + tuple(ABLATIONS)
+STUDY_CONDITIONS = MAIN + CONTROLS + (SCREENED,) + tuple(ABLATIONS)
 
 @dataclass
 class StudyConfig:
@@ -47,7 +52,8 @@ class StudyConfig:
     n_demo: int = 60  # expert demonstrations per task (the SFT set)
     n_rollout: int = 30  # autonomous rollouts of the SFT actor per task
     n_takeover: int = 30  # rollouts with operator takeovers per task
-    n_trials: int = 50  # paired evaluation trials per condition and task
+    n_trials: int = 70  # paired evaluation trials per main condition, task and seed (3 seeds: 210 >= 200)
+    n_trials_other: int = 34  # the same per control, screened and ablation condition (3 seeds: 102 >= 100)
     image_every: int = 10  # frames between camera renders (= policy re-queries); images are held in between
     execute: int = 10  # actions executed from each 50-step chunk before the policy is queried again
     pixels: int = 8  # coarse-pixel resolution of the camera embedding (`BlobEncoder`, policy and critics)
@@ -67,13 +73,17 @@ class StudyConfig:
     workers: int = 2  # processes: one per task while there are several tasks, else for the trials
     vlm: str = "auto"  # VLM sub-task segments for R_prog: "auto" (when $ADVGUIDE_VLM_MODEL is set), "on", "off"
     vlm_frames: int = 6  # frames per camera the VLM sees of each episode
-    seed: int = 0  # seed of everything (data seeds are offsets of it)
+    horizons: tuple = (1, 3, 5, 10)  # Stage I horizon sweep of the n-step TD constructions (`horizon.csv`)
+    regime: str = "check"  # "check": stop before Stage III when `regime_check` misses a criterion; "report": record only
+    seeds: tuple = (0, 1, 2)  # the pipeline seeds `make study` runs (one at a time: `make study SEED=k`)
+    seed: int = 0  # the pipeline seed of one run: data, critics, actors and trial schedule (offsets of it)
 
 def tiny_study(**kw) -> StudyConfig:
     "A CI-sized study: one task, a handful of episodes and trials, short training."
-    return StudyConfig(**{**dict(tasks=("transfer",), n_demo=4, n_rollout=2, n_takeover=2, n_trials=2, critic_updates=30,
-                                 critic_hidden=32, sft_updates=40, post_updates=10, actor_batch=32, actor_hidden=32, actor_layers=2,
-                                 n_boot=200, workers=1, vlm="off"), **kw})
+    return StudyConfig(**{**dict(tasks=("transfer",), n_demo=4, n_rollout=2, n_takeover=2, n_trials=2, n_trials_other=2,
+                                 critic_updates=30, critic_hidden=32, sft_updates=40, post_updates=10, actor_batch=32,
+                                 actor_hidden=32, actor_layers=2, n_boot=200, workers=1, vlm="off", regime="report",
+                                 horizons=(1, 3)), **kw})
 
 # %% ../nbs/13_study.ipynb #ee813fd6
 SEEDS = {"demo": 0, "rollout": 10_000, "takeover": 20_000, "trial": 100_000}  # seed offsets of the initial conditions
@@ -89,8 +99,8 @@ STAGES = {  # stage -> (the settings it depends on, the stages it is made from)
     "takeover": (("n_takeover", "patience", "image_every", "execute", "seed"), ("sft",)),
     "critics": (("pixels", "gamma", "critic_updates", "critic_batch", "critic_hidden", "seed"), ("demo", "rollout", "takeover", "sft")),
     "actors": (("n", "gamma", "pixels", "sample_stride", "post_updates", "actor_batch", "actor_hidden", "actor_layers", "seed"), ("critics",)),
-    "trials": (("n_trials", "image_every", "execute", "pixels", "seed"), ("actors",))}
-UNCACHED = ("tasks", "n_boot", "workers", "vlm", "vlm_frames")  # settings no cached stage depends on
+    "trials": (("n_trials", "n_trials_other", "image_every", "execute", "pixels", "seed"), ("actors",))}
+UNCACHED = ("tasks", "n_boot", "workers", "vlm", "vlm_frames", "horizons", "regime", "seeds")  # settings no cached stage depends on
 READS = {"sft": ("demo",), "critics": ("demo", "rollout", "takeover"), "actors": ("demo", "rollout", "takeover")}  # datasets read
 
 def stage_key(cfg: StudyConfig, stage: str, data: dict | None = None) -> str:  # data: dataset stage -> its `data_fingerprint`
@@ -105,17 +115,84 @@ def stage_path(work: Path, cfg: StudyConfig, stage: str, suffix: str = "", data=
     return Path(work) / f"{stage}-{stage_key(cfg, stage, fp)}{suffix}"
 
 # %% ../nbs/13_study.ipynb #667cb72b
+def _eta_rows(u: np.ndarray, table: pd.DataFrame, v_target: np.ndarray, cfg: StudyConfig, **base) -> pd.DataFrame:
+    "η² with its episode-bootstrap CI and permutation floor of raw advantages `u` under each calibration rule."
+    sub, ep = table.subtask.to_numpy(), table.episode.to_numpy()
+    return pd.DataFrame([dict(calibration=r.capitalize(), **base, **eta_squared_ci(calibrate_chunks(u, table, v_target, r), sub, ep,
+                                                                                  cfg.n_boot, cfg.n_boot, seed=cfg.seed)) for r in RULES])
+
 def diagnose(task: str, table: pd.DataFrame, feats: ChunkFeatures, adv: pd.DataFrame, outs: dict, cfg: StudyConfig,
              vlm: pd.DataFrame | None = None):  # VLM segments (`vlm_segments`): adds "R_prog (VLM)" rows
-    "(rq1 rows, eta2 rows) of one task."
+    "(rq1 rows, eta2 rows of the reference construction, horizon-sweep rows) of one task."
     segs = {"R_prog": segments_from_stages(table)} | ({"R_prog (VLM)": vlm} if vlm is not None else {})
     cols = [f"{c}/{a}" for c, a in CONFIGS]
     rq1 = screen(adv[cols], table, feats.images, segs, n_boot=cfg.n_boot, seed=cfg.seed, task=task)
-    ref, vt = adv["/".join(REFERENCE[:2])].to_numpy(), outs["IQL"].v_target.to_numpy()    # Eq. 4: bins of V⁻
-    sub, ep = table.subtask.to_numpy(), table.episode.to_numpy()
-    eta = [dict(calibration=r.capitalize(), task=task, **eta_squared_ci(calibrate_chunks(ref, table, vt, r), sub, ep, cfg.n_boot,
-                                                                         cfg.n_boot, seed=cfg.seed)) for r in RULES]
-    return rq1, pd.DataFrame(eta)
+    eta = _eta_rows(adv["/".join(REFERENCE[:2])].to_numpy(), table, outs["IQL"].v_target.to_numpy(), cfg, task=task)  # Eq. 4: V⁻
+    hz = horizon_sweep(outs, table, feats.images, segs, cfg.horizons, cfg.gamma, cfg.n_boot, cfg.seed, task=task)
+    return rq1, eta, hz
+
+# %% ../nbs/13_study.ipynb #e9f0d439
+def select_construction(rq1: pd.DataFrame,  # one task's Stage I rows (`screen`)
+                        eta_of,  # (critic, advantage) -> η² rows of that construction under each rule (`_eta_rows`)
+                       ) -> tuple[tuple, pd.DataFrame]:
+    "The screening's (critic, advantage, rule) for one task, and the scores it was chosen on."
+    low = rq1.pivot_table(index=["critic", "advantage"], columns="diagnostic", values="low", aggfunc="first")
+    score = low.reindex(columns=["R_int", "R_prog"]).fillna(-np.inf)                # an undefined CI ranks last
+    ranked = score.sort_values(["R_int", "R_prog"], ascending=False, kind="stable")
+    critic, advantage = ranked.index[0]
+    eta = eta_of(critic, advantage)
+    rule = eta.sort_values("eta2", kind="stable").calibration.iloc[0].lower()
+    rows = [dict(step="construction", critic=c, advantage=a, calibration="", score=r.R_int, tie_break=r.R_prog,
+                 selected=(c, a) == (critic, advantage)) for (c, a), r in ranked.iterrows()]
+    rows += [dict(step="calibration", critic=critic, advantage=advantage, calibration=r.calibration, score=r.eta2,
+                  tie_break=np.nan, selected=r.calibration.lower() == rule) for r in eta.itertuples()]
+    return (critic, advantage, rule), pd.DataFrame(rows)
+
+# %% ../nbs/13_study.ipynb #9bd8d929
+def oracle_advantage(table: pd.DataFrame,  # the chunk table (episode, completed, success)
+                     n: int,  # horizon, chunks
+                    ) -> np.ndarray:
+    "Sub-tasks completed during each chunk and the next n − 1 (never across an episode's end): the ground-truth advantage."
+    if n < 1: raise ValueError(f"n must be >= 1 chunk, got {n!r}")
+    ep = table.episode.to_numpy()
+    last = np.r_[ep[1:] != ep[:-1], True]
+    comp = table.completed.to_numpy(float) + (last & table.success.to_numpy(bool))     # the final completion, as `gt_labels`
+    prev = np.where(np.r_[True, ep[1:] != ep[:-1]], 0.0, np.r_[0.0, comp[:-1]])
+    end = pd.Series(np.arange(len(ep))).groupby(ep, sort=False).transform("max").to_numpy()
+    return comp[np.minimum(np.arange(len(ep)) + n - 1, end)] - prev
+
+# %% ../nbs/13_study.ipynb #91e6aef7
+REGIME = dict(success_low=0.10, success_high=0.60, subtasks=3, share=0.05)  # the regime, fixed before Stage III
+
+def regime_check(task_outputs: dict,  # a run's outputs: "advantages" (chunk labels), optionally "trials"
+                 strict: bool = False,  # raise when a criterion is missed
+                ) -> pd.DataFrame:
+    "Per task: SFT Init success in [10 %, 60 %], successful autonomous rollouts, >= 3 sub-tasks each >= 5 % of chunks."
+    chunks, trials, rows = task_outputs["advantages"], task_outputs.get("trials"), []
+    for task, tab in chunks.groupby("task", sort=False):
+        ep = tab.groupby(["source", "episode"], sort=False).success.first()
+        roll = ep.loc["rollout"] if "rollout" in ep.index.get_level_values(0) else pd.Series(dtype=bool)
+        init = None if trials is None else trials[(trials.task == task) & (trials.condition == "SFT Init")]
+        have = init is not None and len(init) > 0
+        rate, what = (float(init.success.mean()), "SFT Init trials") if have else (float(roll.mean()) if len(roll) else 0.0, "rollouts")
+        share = tab.subtask[tab.subtask >= 0].value_counts(normalize=True)
+        wins = tab[tab.success.astype(bool)]
+        passed = wins.groupby("episode").subtask.agg(set)
+        every = set.intersection(*passed) if len(passed) else set()
+        good = sorted(int(k) for k in every if share.get(k, 0) >= REGIME["share"])
+        rows += [dict(task=task, criterion=f"SFT Init success ({what})", value=rate,
+                      threshold=f"[{REGIME['success_low']}, {REGIME['success_high']}]",
+                      ok=REGIME["success_low"] <= rate <= REGIME["success_high"]),
+                 dict(task=task, criterion="autonomous rollouts with a success", value=float(roll.sum()), threshold=">= 1",
+                      ok=bool(roll.sum() >= 1)),
+                 dict(task=task, criterion=f"sub-tasks in every success, each >= {REGIME['share']:.0%} of chunks {good}",
+                      value=float(len(good)), threshold=f">= {REGIME['subtasks']}", ok=len(good) >= REGIME["subtasks"])]
+    out = pd.DataFrame(rows)
+    if strict and not out.ok.all():
+        miss = "; ".join(f"{r.task}: {r.criterion} = {r.value:.3g} (needs {r.threshold})" for r in out[~out.ok].itertuples())
+        raise ValueError(f"regime: missed {miss}. Change the data or SFT settings (n_demo, sft_updates, pixels) before Stage III, "
+                         "or pass regime='report' to run anyway")
+    return out
 
 # %% ../nbs/13_study.ipynb #0d15f742
 def _collect(task, cfg, kind, n, policy=None):
@@ -166,24 +243,43 @@ def stage_critics(task: str, cfg: StudyConfig, work: Path, roots: list, sft: Act
 # %% ../nbs/13_study.ipynb #2e4343be
 def _slug(condition: str) -> str: return condition.lower().replace(" · ", "_").replace(" ", "_").replace("-", "")
 
-def condition_z(condition: str, adv: pd.DataFrame, table: pd.DataFrame, outs: dict) -> np.ndarray | None:
-    "The per-chunk calibrated advantages a condition trains with (None for SFT Init and DAgger)."
-    if condition in ("SFT Init", "DAgger"): return None
-    critic, a, rule = ABLATIONS.get(condition, REFERENCE)
-    return calibrate_chunks(adv[f"{critic}/{a}"].to_numpy(), table, outs[critic].v_target.to_numpy(), rule)   # Eq. 4: V⁻
+def setting_of(condition: str, screened: tuple = REFERENCE) -> tuple | None:
+    "(critic, advantage, rule) a Weight condition trains with (advantage 'oracle' for the oracle); None for the others."
+    if condition in ("SFT Init", "DAgger", "SFT-continued"): return None
+    if condition == "Weight · Oracle": return ("IQL", "oracle", "value")
+    return screened if condition == SCREENED else ABLATIONS.get(condition, REFERENCE)
 
-def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, adv, outs, sft: Actor, log=print) -> dict:
-    "Paths of the trained actors of every condition (cached)."
+def condition_z(condition: str, adv: pd.DataFrame, table: pd.DataFrame, outs: dict, screened: tuple = REFERENCE,
+                n: int = 3) -> np.ndarray | None:  # screened: the screening's selection; n: the oracle's horizon
+    "The per-chunk calibrated advantages a condition trains with (None for SFT Init, DAgger and SFT-continued)."
+    s = setting_of(condition, screened)
+    if s is None: return None
+    critic, a, rule = s
+    u = oracle_advantage(table, n) if a == "oracle" else adv[f"{critic}/{a}"].to_numpy()
+    return calibrate_chunks(u, table, outs[critic].v_target.to_numpy(), rule)   # Eq. 4: V⁻
+
+def actor_file(condition: str, screened: tuple = REFERENCE) -> str:
+    "The file name of a condition's actor (the screened one names its selection, so a new selection trains anew)."
+    if condition != SCREENED: return f"{_slug(condition)}.pt"
+    return f"{_slug(condition)}-{_slug('_'.join(screened))}.pt"
+
+def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, adv, outs, sft: Actor, log=print,
+                 screened: tuple = REFERENCE) -> dict:  # screened: the screening's (critic, advantage, rule)
+    "Paths of the trained actors of every condition (cached); the screened condition reuses the reference's when they agree."
     samples = functools.cache(lambda: frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride))  # only if one is made
     paths = {"SFT Init": stage_path(work, cfg, "sft", ".pt", roots)}
     for cond in STUDY_CONDITIONS[1:]:
+        if cond == SCREENED and tuple(screened) == REFERENCE:
+            paths[cond] = paths["Weight"]
+            continue
         def make(p, cond=cond):
-            (data, rows), z = samples(), condition_z(cond, adv, table, outs)
+            (data, rows), z = samples(), condition_z(cond, adv, table, outs, screened, cfg.n)
             d = ActorData(data.obs.numpy(), data.act.numpy(), data.mask.numpy(), human=data.human.numpy(),
                           z=None if z is None else z[rows], source=np.asarray(data.sources)[data.source.numpy()])
-            c = "dagger" if cond == "DAgger" else cond.split(" ")[0].lower()
+            if cond == "SFT-continued": d = d.subset(np.flatnonzero(np.asarray(data.sources)[data.source.numpy()] == "demo"))
+            c = {"DAgger": "dagger", "SFT-continued": "sft"}.get(cond) or cond.split(" ")[0].lower()
             save_actor(train_actor(d, _actor_cfg(cfg, c, cfg.post_updates), init=sft, progress=False)[0], p)
-        paths[cond] = cached(stage_path(work, cfg, "actors", "", roots) / f"{_slug(cond)}.pt", make, log)
+        paths[cond] = cached(stage_path(work, cfg, "actors", "", roots) / actor_file(cond, screened), make, log)
     return paths
 
 # %% ../nbs/13_study.ipynb #06485174
@@ -194,22 +290,34 @@ def _trial_block(args) -> pd.DataFrame:
     records = rollout.run_trials(pol, task, block, condition=cond, image_every=cfg["image_every"], execute=cfg["execute"])
     return load_trials(records, conditions=STUDY_CONDITIONS)
 
-def stage_trials(task: str, cfg: StudyConfig, work: Path, roots: list, actors: dict, log=print) -> pd.DataFrame:
-    "Paired trials of every condition on `task` (cached per condition)."
-    sched = seeds(cfg, "trial", cfg.n_trials)
-    blocks = [b for b in np.array_split(sched, max(1, cfg.workers)) if len(b)]
-    folder, out, pool = stage_path(work, cfg, "trials", "", roots), [], None
+def n_trials_of(cfg: StudyConfig, condition: str) -> int:
+    "Trials per task and seed of `condition`: `n_trials` for the main four, `n_trials_other` for the rest."
+    return cfg.n_trials if condition in MAIN else cfg.n_trials_other
+
+def stage_trials(task: str, cfg: StudyConfig, work: Path, roots: list, actors: dict, log=print,
+                 screened: tuple = REFERENCE) -> pd.DataFrame:  # screened: the screening's selection (names its file)
+    "Paired trials of every condition on `task` (cached per condition); an actor shared by two conditions runs once."
+    sched = seeds(cfg, "trial", max(cfg.n_trials, cfg.n_trials_other))
+    folder, out, pool, done = stage_path(work, cfg, "trials", "", roots), [], None, {}
     try:
         for cond, path in actors.items():
-            def make(p, cond=cond, path=path):
+            ids = sched[:n_trials_of(cfg, cond)]
+            def make(p, cond=cond, path=path, ids=ids):
                 nonlocal pool
+                prev = done.get(str(path))
+                if prev is not None and set(ids) <= set(prev.init_id):              # the same actor, run already: relabel
+                    d = prev[prev.init_id.isin(ids)].assign(condition=cond)
+                    d.assign(trial=np.arange(1, len(d) + 1)).to_csv(p, index=False)
+                    return
+                blocks = [b for b in np.array_split(ids, max(1, cfg.workers)) if len(b)]
                 jobs = [(task, cond, str(path), pd.DataFrame({"init_id": b}), asdict(cfg)) for b in blocks]
                 if len(jobs) > 1 and pool is None: pool = mp.get_context("spawn").Pool(len(jobs))  # started once, for every condition left
                 parts = pool.map(_trial_block, jobs) if len(jobs) > 1 else [_trial_block(jobs[0])]
                 df = pd.concat(parts, ignore_index=True)
                 df["trial"] = np.arange(1, len(df) + 1)
                 df.to_csv(p, index=False)
-            out.append(pd.read_csv(cached(folder / f"{_slug(cond)}.csv", make, log)))
+            out.append(pd.read_csv(cached(folder / actor_file(cond, screened).replace(".pt", ".csv"), make, log)))
+            done.setdefault(str(path), out[-1])
     finally:
         if pool is not None: pool.terminate()
     return pd.concat(out, ignore_index=True)
@@ -239,17 +347,23 @@ def run_task(task: str, cfg: StudyConfig, work_dir, log=print) -> dict:
     times[-1]["made_s"] = made_seconds(roots + [stage_path(w, cfg, "sft", ".pt", roots)])       # as made, not as cached
     with timer("critics", stage_path(w, cfg, "critics", "", roots)):
         table, feats, outs, adv = stage_critics(task, cfg, w, roots, sft, log)
+    keep = table[["episode", "t", "source", "human", "subtask", "completed", "success"]].assign(task=task, gt_label=gt_labels(table))
+    regime = regime_check({"advantages": keep}, strict=cfg.regime == "check")          # before any Stage III result
     with timer("diagnostics"):
         vlm = vlm_segments(roots, table, sim.TASK_TEXT[task], sim.SUBTASKS[task], cfg.vlm, cfg.vlm_frames, w / "vlm", log)
-        rq1, eta = diagnose(task, table, feats, adv, outs, cfg, vlm[0] if vlm else None)
+        rq1, eta, hz = diagnose(task, table, feats, adv, outs, cfg, vlm[0] if vlm else None)
+        eta_of = lambda c, a: eta if (c, a) == REFERENCE[:2] else _eta_rows(adv[f"{c}/{a}"].to_numpy(), table,
+                                                                           outs[c].v_target.to_numpy(), cfg, task=task)
+        screened, screening = select_construction(rq1, eta_of)
     with timer("actors", stage_path(w, cfg, "actors", "", roots)):
-        actors = stage_actors(task, cfg, w, roots, table, adv, outs, sft, log)
+        actors = stage_actors(task, cfg, w, roots, table, adv, outs, sft, log, screened)
     with timer("trials", stage_path(w, cfg, "trials", "", roots)):
-        trials = stage_trials(task, cfg, w, roots, actors, log)
-    keep = table[["episode", "t", "source", "human", "subtask", "completed", "success"]].assign(task=task, gt_label=gt_labels(table))
+        trials = stage_trials(task, cfg, w, roots, actors, log, screened)
+    regime = pd.concat([regime, regime_check({"advantages": keep, "trials": trials})[:1]], ignore_index=True)
     return {"rq1": rq1, "eta2": eta, "trials": trials, "ablation": ablation_rows(task, rq1, eta),
             "advantages": pd.concat([keep.reset_index(drop=True), adv, _values(outs)], axis=1), "timings": pd.DataFrame(times),
-            "vlm": vlm_summary(task, vlm, table) if vlm else pd.DataFrame(columns=VLM_COLUMNS)}
+            "vlm": vlm_summary(task, vlm, table) if vlm else pd.DataFrame(columns=VLM_COLUMNS), "horizon": hz,
+            "screening": screening.assign(task=task, differs=tuple(screened) != REFERENCE), "regime": regime}
 
 # %% ../nbs/13_study.ipynb #3a67f75a
 def _one_thread():
@@ -281,30 +395,112 @@ def run_study(cfg: StudyConfig | None = None,  # settings
     with atomic_path(out / "config.json") as tmp: tmp.write_text(json.dumps(asdict(cfg), indent=1))
     return res
 
+# %% ../nbs/13_study.ipynb #9649281e
+def run_seed(cfg: StudyConfig, seed: int, out_dir="data/sim", work_dir="data/sim/_work", log=print) -> dict:
+    "Run (or resume) the study under pipeline seed `seed`: outputs in `out_dir/seed-<seed>/`."
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed: expected a whole number >= 0 (a pipeline seed, e.g. make study SEED=1), got {seed!r}")
+    return run_study(replace(cfg, seed=int(seed)), Path(out_dir) / f"seed-{int(seed)}", work_dir, log)
+
+SEED_FILES = ("rq1", "eta2", "trials", "ablation", "horizon", "screening", "regime", "timings", "vlm")  # stacked by pool_seeds
+
+def seed_level(n_seeds: int) -> str:
+    "How much the seed level of a pooled CI can be trusted."
+    return f"coarse: {n_seeds} seed{'s' * (n_seeds != 1)} (the seed level of the CI rests on few draws)" if n_seeds < 5 else f"{n_seeds} seeds"
+
+def seed_table(trials: pd.DataFrame, n_boot: int = 2000, seed: int = 0) -> pd.DataFrame:
+    "Per task, condition and metric: each seed's mean beside the pooled mean with its two-level (seeds, trials) CI."
+    rows, k = [], trials.seed.nunique()
+    for (task, cond), d in trials.groupby(["task", "condition"], sort=False):
+        for m in ("progress", "success"):
+            x = d[m].to_numpy(float)
+            for sd, ds in d.groupby("seed"): rows.append(dict(task=task, condition=cond, metric=m, seed=str(sd), n=len(ds), mean=ds[m].mean()))
+            ci = hierarchical_mean(x, d.seed.to_numpy(), n_boot, seed=seed)
+            rows.append(dict(task=task, condition=cond, metric=m, seed="pooled", n=len(d), mean=ci.stat, low=ci.low, high=ci.high,
+                             seed_level=seed_level(k)))
+    return pd.DataFrame(rows)
+
+def pool_seeds(out_dir="data/sim",  # the folder with seed-<k>/ subfolders
+               seeds=None,  # the seeds to pool; None: every seed-<k>/ present
+               n_boot: int = 2000, seed: int = 0) -> dict:
+    "Stack the per-seed outputs (a `seed` column), add `seeds.csv` and write them to `out_dir`."
+    out = Path(out_dir)
+    have = sorted(int(p.name.split("-")[1]) for p in out.glob("seed-*") if (p / "trials.csv").exists())
+    seeds = have if seeds is None else list(seeds)
+    miss = [k for k in seeds if k not in have]
+    if miss or not seeds: raise ValueError(f"pool_seeds: no finished seed {miss or ''} under {out}: run `make study SEED=k` first")
+    res = {}
+    for f in SEED_FILES:
+        parts = [pd.read_csv(out / f"seed-{k}" / f"{f}.csv").assign(seed=k) for k in seeds]
+        res[f] = pd.concat([p for p in parts if len(p)] or parts[:1], ignore_index=True)
+    tr = res["trials"]
+    res["trials"] = load_trials(tr.assign(trial=tr.seed * 100_000 + tr.trial), conditions=STUDY_CONDITIONS)   # ids unique over seeds
+    res["seeds"] = seed_table(res["trials"], n_boot, seed)
+    for k, df in res.items():
+        with atomic_path(out / f"{k}.csv") as tmp: df.to_csv(tmp, index=False)
+    return res
+
 # %% ../nbs/13_study.ipynb #099a524e
-def findings(res: dict) -> pd.DataFrame:
-    "The paper's findings, each with the simulation's numbers and whether it holds there."
+TRIAL_FINDINGS = (("Weight", "Filter"), ("Filter", "DAgger"), ("DAgger", "SFT Init"), ("Weight", "SFT-continued"))  # a beats b
+
+def trial_findings(trials: pd.DataFrame,  # validated trial records, with `init_id` (and `seed`: pooled seeds)
+                   pairs=TRIAL_FINDINGS,  # the (a, b) findings "a beats b"
+                   metrics=("progress", "success"), n_boot: int = 2000, seed: int = 0, level: float = 0.95,
+                  ) -> pd.DataFrame:
+    "Each finding 'a beats b': per-task paired CIs (seeds, then pairs) and tests, Holm across findings, and whether it holds."
+    tr = trials if "seed" in trials.columns else trials.assign(seed=0)
+    rows, tasks = [], list(pd.unique(tr.task))
+    for (a, b), m in itertools.product(pairs, metrics):
+        cells = []
+        for t in tasks:
+            d = tr[(tr.task == t) & tr.condition.isin([a, b])]
+            common = set(d.init_id[d.condition == a]) & set(d.init_id[d.condition == b])
+            d = d[d.init_id.isin(common)]                                         # the shared prefix of the schedule
+            pt = paired_test(d, a, b, m, t)
+            w = d.pivot_table(index=["seed", "init_id"], columns="condition", values=m, aggfunc="mean")
+            ci = hierarchical_mean((w[a] - w[b]).to_numpy(), w.index.get_level_values("seed").to_numpy(), n_boot, level, seed)
+            cells.append(dict(task=t, diff=ci.stat, low=ci.low, high=ci.high, p=pt["p"], n_pairs=pt["n_pairs"]))
+        c = pd.DataFrame(cells)
+        text = "; ".join(f"{r.task} {r.diff:+.3f} [{r.low:+.3f}, {r.high:+.3f}] p={r.p:.3g} ({r.n_pairs} pairs)" for r in c.itertuples())
+        rows.append(dict(finding=f"{a} > {b} in {m}", kind="paired trials", simulation=text, ordering=bool((c["diff"] > 0).all()),
+                         ci_above_zero=bool((c.low > 0).all()), p=float(c.p.max())))
+    out = pd.DataFrame(rows)
+    out["p_holm"] = holm(out.p.to_numpy())
+    return out.assign(holds=out.ci_above_zero & (out.p_holm < 0.05))
+
+# %% ../nbs/13_study.ipynb #3af7b156
+def _separated(rq1: pd.DataFrame, diagnostic: str) -> bool:
+    "n-step TD's CI above Q−V's for every critic that has both, on every task and seed."
+    d = rq1[(rq1.diagnostic == diagnostic) & rq1.critic.isin(["IQL", "SARSA", "ALOE"])]
+    key = [c for c in ("seed", "task", "critic") if c in d.columns]
+    w = d.pivot_table(index=key, columns="advantage", values=["low", "high"], aggfunc="first")
+    return bool(len(w) and (w["low"]["n-step TD"] > w["high"]["Q-V"]).all())
+
+def findings(res: dict, n_boot: int = 2000) -> pd.DataFrame:
+    "The paper's findings with the simulation's numbers: the point-estimate `ordering` and whether each `holds` by the CI rule."
     rq1, eta, ab = res["rq1"], res["eta2"], res["ablation"]
     trials = load_trials(res["trials"], conditions=STUDY_CONDITIONS)
     rows, both = [], rq1[rq1.critic.isin(["IQL", "SARSA", "ALOE"])]
     for d in ("R_int", "R_prog", "GT"):
         m = both[both.diagnostic == d].groupby("advantage").value.mean()
-        rows.append(dict(finding=f"n-step TD above Q-V on {d}", simulation=f"TD {m['n-step TD']:.3f} vs Q-V {m['Q-V']:.3f}",
-                         holds=bool(m["n-step TD"] > m["Q-V"])))
+        rows.append(dict(finding=f"n-step TD above Q-V on {d}", kind="offline (CIs separated)",
+                         simulation=f"TD {m['n-step TD']:.3f} vs Q-V {m['Q-V']:.3f}", ordering=bool(m["n-step TD"] > m["Q-V"]),
+                         holds=_separated(rq1, d)))
     e = eta.groupby("calibration").eta2.mean()
-    rows.append(dict(finding="Value calibration has the lowest η²", simulation=", ".join(f"{k} {v:.3f}" for k, v in e.items()),
-                     holds=bool(e.idxmin() == "Value")))
-    for metric in ("progress", "success"):
-        m = trials[trials.condition.isin(MAIN)].groupby("condition")[metric].mean().reindex(["Weight", "Filter", "DAgger", "SFT Init"])
-        rows.append(dict(finding=f"Weight > Filter > DAgger > SFT Init in mean {metric}", simulation=", ".join(f"{k} {v:.2f}" for k, v in m.items()),
-                         holds=bool((np.diff(m.to_numpy()) < 0).all())))
+    key = [c for c in ("seed", "task") if c in eta.columns]
+    sep = all(g.set_index("calibration").high["Value"] < g[g.calibration != "Value"].low.min() for _, g in eta.groupby(key))
+    rows.append(dict(finding="Value calibration has the lowest η²", kind="offline (CIs separated)",
+                     simulation=", ".join(f"{k} {v:.3f}" for k, v in e.items()), ordering=bool(e.idxmin() == "Value"), holds=bool(sep)))
+    have = [p for p in TRIAL_FINDINGS if set(p) <= set(trials.condition)]
+    rows += trial_findings(trials, have, n_boot=n_boot).drop(columns=["ci_above_zero"]).to_dict("records")
     abl = trials[trials.condition.isin(ab.condition.unique())]
     for d, kinds in (("R_int", ("construction", "reference")), ("R_prog", ("construction", "reference")), ("eta2", ("calibration", "reference"))):
-        cells = ab[ab.kind.isin(kinds)]
+        cells = ab[ab.kind.isin(kinds)].groupby(["condition", "task"], as_index=False)[d].mean()    # over seeds
         name = f"ablations: {d} aligned with progress (Kendall τ > 0)"
         try: a = alignment(cells[["condition", "task", d]], abl[abl.condition.isin(cells.condition)], d, "progress", n_boot=500, seed=0)
         except ValueError as e:
-            rows.append(dict(finding=name, simulation=f"undefined: {e}", holds=False))
+            rows.append(dict(finding=name, kind="alignment (CI above zero)", simulation=f"undefined: {e}", ordering=False, holds=False))
             continue   # e.g. constant
-        rows.append(dict(finding=name, simulation=f"τ = {a.tau:.2f} [{a.ci.low:.2f}, {a.ci.high:.2f}]", holds=bool(a.tau > 0)))
-    return pd.DataFrame(rows)
+        rows.append(dict(finding=name, kind="alignment (CI above zero)", simulation=f"τ = {a.tau:.2f} [{a.ci.low:.2f}, {a.ci.high:.2f}]",
+                         ordering=bool(a.tau > 0), holds=bool(a.ci.low > 0)))
+    return pd.DataFrame(rows).astype({"ordering": bool, "holds": bool})
