@@ -58,8 +58,11 @@ bench: $(STAMP)
 figures: $(STAMP)
 	$(VENV)/bin/python .ci/figures.py
 
-## the simulated study from nothing (data, critics, calibration, actors, trials, its figures): writes data/sim/ and figures/sim_*, resumable
+## the simulated study from nothing (data, critics, calibration, actors, trials, its figures): writes data/sim/ and figures/sim_*, resumable;
+## SEED=k runs pipeline seed k alone (data/sim/seed-k/, one working session), then pools the seeds done so far
 .PHONY: study
+SEED ?=
 study: $(STAMP)
-	MUJOCO_GL=egl $(VENV)/bin/papermill nbs/study/sim_study.ipynb data/sim/sim_study.ipynb --cwd . -p out_dir data/sim -p work_dir data/sim/_work
+	MUJOCO_GL=egl $(VENV)/bin/papermill nbs/study/sim_study.ipynb data/sim/sim_study$(if $(SEED),-seed-$(SEED)).ipynb --cwd . \
+		-p out_dir data/sim -p work_dir data/sim/_work $(if $(SEED),-p seed $(SEED))
 	$(VENV)/bin/python .ci/figures.py --sim-only

@@ -131,7 +131,7 @@ def diagnose(task: str, table: pd.DataFrame, feats: ChunkFeatures, adv: pd.DataF
     hz = horizon_sweep(outs, table, feats.images, segs, cfg.horizons, cfg.gamma, cfg.n_boot, cfg.seed, task=task)
     return rq1, eta, hz
 
-# %% ../nbs/13_study.ipynb #e9f0d439
+# %% ../nbs/13_study.ipynb #6a2341c6
 def select_construction(rq1: pd.DataFrame,  # one task's Stage I rows (`screen`)
                         eta_of,  # (critic, advantage) -> η² rows of that construction under each rule (`_eta_rows`)
                        ) -> tuple[tuple, pd.DataFrame]:
@@ -148,7 +148,7 @@ def select_construction(rq1: pd.DataFrame,  # one task's Stage I rows (`screen`)
                   tie_break=np.nan, selected=r.calibration.lower() == rule) for r in eta.itertuples()]
     return (critic, advantage, rule), pd.DataFrame(rows)
 
-# %% ../nbs/13_study.ipynb #9bd8d929
+# %% ../nbs/13_study.ipynb #90a58f30
 def oracle_advantage(table: pd.DataFrame,  # the chunk table (episode, completed, success)
                      n: int,  # horizon, chunks
                     ) -> np.ndarray:
@@ -161,7 +161,7 @@ def oracle_advantage(table: pd.DataFrame,  # the chunk table (episode, completed
     end = pd.Series(np.arange(len(ep))).groupby(ep, sort=False).transform("max").to_numpy()
     return comp[np.minimum(np.arange(len(ep)) + n - 1, end)] - prev
 
-# %% ../nbs/13_study.ipynb #91e6aef7
+# %% ../nbs/13_study.ipynb #9fecd7a4
 REGIME = dict(success_low=0.10, success_high=0.60, subtasks=3, share=0.05)  # the regime, fixed before Stage III
 
 def regime_check(task_outputs: dict,  # a run's outputs: "advantages" (chunk labels), optionally "trials"
@@ -170,7 +170,7 @@ def regime_check(task_outputs: dict,  # a run's outputs: "advantages" (chunk lab
     "Per task: SFT Init success in [10 %, 60 %], successful autonomous rollouts, >= 3 sub-tasks each >= 5 % of chunks."
     chunks, trials, rows = task_outputs["advantages"], task_outputs.get("trials"), []
     for task, tab in chunks.groupby("task", sort=False):
-        ep = tab.groupby(["source", "episode"], sort=False).success.first()
+        ep = tab.assign(source=tab.source.astype(str)).groupby(["source", "episode"], sort=False).success.first()
         roll = ep.loc["rollout"] if "rollout" in ep.index.get_level_values(0) else pd.Series(dtype=bool)
         init = None if trials is None else trials[(trials.task == task) & (trials.condition == "SFT Init")]
         have = init is not None and len(init) > 0
@@ -251,12 +251,17 @@ def setting_of(condition: str, screened: tuple = REFERENCE) -> tuple | None:
 
 def condition_z(condition: str, adv: pd.DataFrame, table: pd.DataFrame, outs: dict, screened: tuple = REFERENCE,
                 n: int = 3) -> np.ndarray | None:  # screened: the screening's selection; n: the oracle's horizon
-    "The per-chunk calibrated advantages a condition trains with (None for SFT Init, DAgger and SFT-continued)."
+    "Per-chunk calibrated advantages of a condition (None: SFT Init, DAgger, SFT-continued; oracle: 0 where a source has no progress)."
     s = setting_of(condition, screened)
     if s is None: return None
     critic, a, rule = s
-    u = oracle_advantage(table, n) if a == "oracle" else adv[f"{critic}/{a}"].to_numpy()
-    return calibrate_chunks(u, table, outs[critic].v_target.to_numpy(), rule)   # Eq. 4: V⁻
+    v = outs[critic].v_target.to_numpy()                                          # Eq. 4: V⁻
+    if a != "oracle": return calibrate_chunks(adv[f"{critic}/{a}"].to_numpy(), table, v, rule)
+    u, src = oracle_advantage(table, n), table.source.astype(str).to_numpy()
+    flat = pd.Series(u).groupby(src).transform("std").fillna(0).to_numpy() == 0   # a source with no progress signal at all
+    z = np.zeros(len(u))                                                           # there: z = 0, uniform weights
+    if (~flat).any(): z[~flat] = calibrate_chunks(u[~flat], table[~flat], v[~flat], rule)
+    return z
 
 def actor_file(condition: str, screened: tuple = REFERENCE) -> str:
     "The file name of a condition's actor (the screened one names its selection, so a new selection trains anew)."
@@ -395,7 +400,7 @@ def run_study(cfg: StudyConfig | None = None,  # settings
     with atomic_path(out / "config.json") as tmp: tmp.write_text(json.dumps(asdict(cfg), indent=1))
     return res
 
-# %% ../nbs/13_study.ipynb #9649281e
+# %% ../nbs/13_study.ipynb #84701f83
 def run_seed(cfg: StudyConfig, seed: int, out_dir="data/sim", work_dir="data/sim/_work", log=print) -> dict:
     "Run (or resume) the study under pipeline seed `seed`: outputs in `out_dir/seed-<seed>/`."
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -468,7 +473,7 @@ def trial_findings(trials: pd.DataFrame,  # validated trial records, with `init_
     out["p_holm"] = holm(out.p.to_numpy())
     return out.assign(holds=out.ci_above_zero & (out.p_holm < 0.05))
 
-# %% ../nbs/13_study.ipynb #3af7b156
+# %% ../nbs/13_study.ipynb #6bc95dbf
 def _separated(rq1: pd.DataFrame, diagnostic: str) -> bool:
     "n-step TD's CI above Q−V's for every critic that has both, on every task and seed."
     d = rq1[(rq1.diagnostic == diagnostic) & rq1.critic.isin(["IQL", "SARSA", "ALOE"])]

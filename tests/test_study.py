@@ -5,7 +5,8 @@ import pandas as pd
 import pytest
 from pathlib import Path
 pytest.importorskip("gym_aloha")
-from advguide.study import run_study, tiny_study, stage_path, findings, STUDY_CONDITIONS, ABLATIONS
+from advguide.study import (run_study, run_seed, pool_seeds, tiny_study, stage_path, findings, trial_findings, regime_check,
+                            STUDY_CONDITIONS, ABLATIONS, MAIN, SCREENED, REFERENCE, TRIAL_FINDINGS)
 from advguide.advantage import CONFIGS
 from advguide.calibrate import RULES
 from advguide.segment import VLM_COLUMNS
@@ -41,7 +42,7 @@ def test_outputs_are_well_formed(study):
     adv = pd.read_parquet(d / "out" / "advantages.parquet")
     assert {f"{c}.{k}" for c in ("IQL", "SARSA", "ALOE", "MC") for k in ("v", "v_target")} <= set(adv.columns)   # V and V⁻
     trials = load_trials(d / "out" / "trials.csv", conditions=STUDY_CONDITIONS)
-    assert set(trials.condition) == set(STUDY_CONDITIONS) and (trials.n_subtasks == 4).all()
+    assert set(trials.condition) == set(STUDY_CONDITIONS) and (trials.n_subtasks == 4).all()   # controls and screened included
     assert trials.groupby("condition").init_id.apply(tuple).nunique() == 1             # paired trials
     ab = pd.read_csv(d / "out" / "ablation.csv")
     assert set(ab.condition) == {"Weight", *ABLATIONS} and set(ab.kind) == {"reference", "construction", "calibration"}
@@ -49,8 +50,14 @@ def test_outputs_are_well_formed(study):
     assert {f"{c}/{a}" for c, a in CONFIGS} <= set(adv.columns) and set(adv.gt_label.unique()) <= {-1, 0, 1}
     assert np.isfinite(adv[[f"{c}/{a}" for c, a in CONFIGS]].to_numpy()).all()
     assert json.loads((d / "out" / "config.json").read_text())["n_trials"] == 2
-    assert sorted(p.name for p in (d / "out").iterdir()) == ["ablation.csv", "advantages.parquet", "config.json", "eta2.csv",
-                                                             "rq1.csv", "timings.csv", "trials.csv", "vlm.csv"]
+    assert sorted(p.name for p in (d / "out").iterdir()) == ["ablation.csv", "advantages.parquet", "config.json", "eta2.csv", "horizon.csv",
+                                                             "regime.csv", "rq1.csv", "screening.csv", "timings.csv", "trials.csv", "vlm.csv"]
+    hz = pd.read_csv(d / "out" / "horizon.csv")
+    assert sorted(hz.n.unique()) == [1, 3] and set(hz.advantage) == {"n-step TD"}                    # tiny_study's horizons
+    sc = pd.read_csv(d / "out" / "screening.csv")
+    assert sc.groupby("step").selected.sum().to_dict() == {"calibration": 1, "construction": 1} and sc.differs.nunique() == 1
+    rg = pd.read_csv(d / "out" / "regime.csv")
+    assert rg.criterion.str.startswith("SFT Init success (SFT Init trials)").sum() == 1 and rg.ok.dtype == bool
     assert len(res["rq1"]) == len(CONFIGS) * 4                                         # R_int, R_int (label), R_prog, GT
     assert sorted(res["eta2"].calibration) == sorted(r.capitalize() for r in RULES)
     assert res["trials"].groupby("condition").size().to_dict() == {c: 2 for c in STUDY_CONDITIONS}
@@ -65,7 +72,7 @@ def test_a_rerun_caches_every_stage_and_reports_the_made_times(study):
     made = lambda r: r["timings"].set_index("stage").loc[["data", "critics", "actors", "trials"]]
     np.testing.assert_allclose(made(again).made_s.to_numpy(), made(res).made_s.to_numpy())    # as made, not as cached
     assert (made(again).run_s < made(res).made_s).all()
-    assert len(findings(again)) == 9
+    assert len(findings(again, n_boot=200)) == 4 + 2 * len(TRIAL_FINDINGS) + 3
 
 def test_resume_after_a_crash_in_stage_three(study):
     d, res, _ = study
@@ -79,13 +86,79 @@ def test_resume_after_a_crash_in_stage_three(study):
 
 def test_findings_follow_the_numbers(study):
     _, res, _ = study
-    f = findings(res)
-    assert len(f) == 9 and f.holds.dtype == bool
+    f = findings(res, n_boot=200).set_index("finding")
+    assert len(f) == 4 + 2 * len(TRIAL_FINDINGS) + 3 and f.holds.dtype == bool and f.ordering.dtype == bool
     e = res["eta2"].groupby("calibration").eta2.mean()
-    assert f.holds[f.finding.str.startswith("Value calibration")].item() == (e.idxmin() == "Value")
-    m = load_trials(res["trials"], conditions=STUDY_CONDITIONS).groupby("condition").progress.mean()
-    order = m.reindex(["Weight", "Filter", "DAgger", "SFT Init"]).to_numpy()
-    assert f.holds[f.finding.str.endswith("mean progress")].item() == bool((np.diff(order) < 0).all())
+    assert f.ordering["Value calibration has the lowest η²"] == (e.idxmin() == "Value")
+    tr = load_trials(res["trials"], conditions=STUDY_CONDITIONS)
+    m = tr.groupby(["task", "condition"]).progress.mean().unstack()
+    assert f.ordering["Weight > Filter in progress"] == bool((m.Weight > m.Filter).all())
+    assert not f.holds[f.kind == "paired trials"].any()                               # 2 pairs per condition cannot pass the rule
+
+def synthetic(effects: dict, n: int = 80, seeds=(0, 1, 2), rs: int = 0) -> pd.DataFrame:
+    "Paired records on two tasks and several seeds: success probability per condition (or per task), a shared difficulty."
+    rng, rows = np.random.default_rng(rs), []
+    for sd in seeds:
+        for task in ("transfer", "insertion"):
+            for i in range(n):
+                u = rng.random()
+                for cond, p in effects.items():
+                    ok = bool(u < (p[task] if isinstance(p, dict) else p))
+                    rows.append(dict(task=task, condition=cond, trial=sd * 1000 + i, init_id=sd * 1000 + i, seed=sd, completed=4 * ok,
+                                     n_subtasks=4, success=ok, termination="success" if ok else "timeout"))
+    return load_trials(pd.DataFrame(rows), conditions=STUDY_CONDITIONS)
+
+def test_a_finding_holds_only_on_every_task_with_holm():
+    truth = {"Weight": 0.75, "Filter": 0.35, "DAgger": 0.35, "SFT Init": {"transfer": 0.05, "insertion": 0.35}, "SFT-continued": 0.35}
+    f = trial_findings(synthetic(truth), n_boot=500, seed=1).set_index("finding")
+    assert f.holds["Weight > Filter in success"] and f.holds["Weight > SFT-continued in progress"]       # real on both tasks
+    assert not f.holds["Filter > DAgger in success"] and not f.holds["Filter > DAgger in progress"]      # a null
+    one = f.loc["DAgger > SFT Init in success"]
+    assert not one.holds and one.p == 1.0                                   # a difference on one task only: the other task's p
+    assert (f.p_holm >= f.p - 1e-15).all()
+    small = trial_findings(synthetic({**truth, "Weight": 0.45}, n=30, seeds=(0,)), n_boot=500).set_index("finding")
+    assert not small.holds["Weight > Filter in success"]                   # a small real difference on few pairs: not enough
+    assert small.ordering["Weight > Filter in success"]                    # though the point estimates order it
+
+def test_seeds_are_pooled_with_a_seed_level_ci(study, tmp_path):
+    d, res, _ = study
+    out = tmp_path / "out"
+    r0 = run_seed(tiny_study(), 0, out, d / "work", log=lambda m: None)            # seed 0: every stage cached
+    pd.testing.assert_frame_equal(r0["trials"], res["trials"])
+    shutil.copytree(out / "seed-0", out / "seed-1")
+    tr = pd.read_csv(out / "seed-1" / "trials.csv")
+    tr = tr.assign(init_id=tr.init_id + 1000, completed=np.where(tr.condition == "Weight", tr.n_subtasks, 0))   # seed 1: Weight always done
+    tr.assign(success=tr.completed == tr.n_subtasks).to_csv(out / "seed-1" / "trials.csv", index=False)
+    p = pool_seeds(out, n_boot=200)
+    assert sorted(p["trials"].seed.unique()) == [0, 1] and p["trials"].trial.is_unique
+    st = pd.read_csv(out / "seeds.csv")
+    w = st[(st.condition == "Weight") & (st.metric == "progress") & (st.task == "transfer")].set_index("seed")
+    assert list(w.index) == ["0", "1", "pooled"] and w.loc["1", "mean"] == 1.0
+    assert np.isclose(w.loc["pooled", "mean"], (w.loc["0", "mean"] + 1.0) / 2) and w.loc["pooled"].seed_level.startswith("coarse: 2 seeds")
+    assert w.loc["pooled", "low"] <= w.loc["0", "mean"] + 1e-9                     # the CI spans the seeds
+    for f in ("rq1", "eta2", "screening", "horizon", "regime"): assert set(pd.read_csv(out / f"{f}.csv").seed) == {0, 1}
+    with pytest.raises(ValueError, match="make study SEED=k"): pool_seeds(out, seeds=[0, 2])
+
+def test_regime_check_stops_before_stage_three(study):
+    d, res, _ = study
+    rc = regime_check(res)
+    assert set(rc.criterion.str.split(" ").str[0]) == {"SFT", "autonomous", "sub-tasks"} and len(rc) == 3
+    logs = []
+    with pytest.raises(ValueError, match="regime: missed"):
+        run_study(tiny_study(regime="check"), d / "outr", d / "work", log=logs.append)  # tiny data: far from the regime
+    assert not [m for m in logs if "/actors-" in m or "/trials-" in m]                       # nothing of Stage III was made
+
+def test_controls_and_the_screened_condition(study):
+    _, res, _ = study
+    tr = res["trials"]
+    assert {"Weight · Oracle", "SFT-continued", SCREENED} <= set(tr.condition)
+    sc = res["screening"]
+    sel = sc[sc.selected]
+    pick = (sel.critic.iloc[0], sel.advantage.iloc[0], sel.calibration.iloc[-1].lower())
+    assert sc.differs.iloc[0] == (pick != REFERENCE)
+    if pick == REFERENCE:                                                       # the same actor: its trials are Weight's
+        a, b = (tr[tr.condition == c].set_index("init_id").sort_index() for c in ("Weight", SCREENED))
+        pd.testing.assert_series_equal(a.progress.loc[b.index], b.progress)
 
 def test_changed_setting_redoes_only_downstream_stages(study):
     d, res, _ = study
@@ -93,7 +166,8 @@ def test_changed_setting_redoes_only_downstream_stages(study):
     again = run_study(tiny_study(n_trials=3), d / "out3", d / "work", log=logs.append)
     made = [m for m in logs if m.strip().startswith("made")]
     assert len(made) == len(STUDY_CONDITIONS) and all("/trials-" in m for m in made), made   # data, critics, actors reused
-    assert again["trials"].groupby("condition").size().eq(3).all()
+    n = again["trials"].groupby("condition").size()
+    assert n[list(MAIN)].eq(3).all() and n.drop(list(MAIN)).eq(2).all()                  # n_trials_other stays 2
     pd.testing.assert_frame_equal(again["rq1"], res["rq1"])
 
 def test_tasks_run_in_parallel_processes(study):
