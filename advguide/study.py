@@ -49,7 +49,7 @@ STUDY_CONDITIONS = MAIN + CONTROLS + (SCREENED,) + tuple(ABLATIONS)
 @dataclass
 class StudyConfig:
     tasks: tuple = ("transfer", "insertion")  # simulated tasks
-    n_demo: int = 60  # expert demonstrations per task (the SFT set)
+    n_demo: int = 150  # expert demonstrations per task (the SFT set; 60 left SFT Init at 0 % success: see Regime)
     n_rollout: int = 30  # autonomous rollouts of the SFT actor per task
     n_takeover: int = 30  # rollouts with operator takeovers per task
     n_trials: int = 70  # paired evaluation trials per main condition, task and seed (3 seeds: 210 >= 200)
@@ -64,7 +64,7 @@ class StudyConfig:
     critic_updates: int = 1500  # critic gradient updates
     critic_batch: int = 256  # critic batch
     critic_hidden: int = 256  # critic MLP width
-    sft_updates: int = 3000  # SFT actor updates on the demonstrations
+    sft_updates: int = 6000  # SFT actor updates on the demonstrations (3000 at 60 demos: 0 % success)
     post_updates: int = 1500  # post-training updates from the SFT checkpoint, each condition
     actor_batch: int = 256  # actor batch
     actor_hidden: int = 512  # actor MLP width
@@ -131,7 +131,7 @@ def diagnose(task: str, table: pd.DataFrame, feats: ChunkFeatures, adv: pd.DataF
     hz = horizon_sweep(outs, table, feats.images, segs, cfg.horizons, cfg.gamma, cfg.n_boot, cfg.seed, task=task)
     return rq1, eta, hz
 
-# %% ../nbs/13_study.ipynb #6a2341c6
+# %% ../nbs/13_study.ipynb #c7ce4c81
 def select_construction(rq1: pd.DataFrame,  # one task's Stage I rows (`screen`)
                         eta_of,  # (critic, advantage) -> η² rows of that construction under each rule (`_eta_rows`)
                        ) -> tuple[tuple, pd.DataFrame]:
@@ -148,7 +148,7 @@ def select_construction(rq1: pd.DataFrame,  # one task's Stage I rows (`screen`)
                   tie_break=np.nan, selected=r.calibration.lower() == rule) for r in eta.itertuples()]
     return (critic, advantage, rule), pd.DataFrame(rows)
 
-# %% ../nbs/13_study.ipynb #90a58f30
+# %% ../nbs/13_study.ipynb #c103bd46
 def oracle_advantage(table: pd.DataFrame,  # the chunk table (episode, completed, success)
                      n: int,  # horizon, chunks
                     ) -> np.ndarray:
@@ -161,7 +161,7 @@ def oracle_advantage(table: pd.DataFrame,  # the chunk table (episode, completed
     end = pd.Series(np.arange(len(ep))).groupby(ep, sort=False).transform("max").to_numpy()
     return comp[np.minimum(np.arange(len(ep)) + n - 1, end)] - prev
 
-# %% ../nbs/13_study.ipynb #9fecd7a4
+# %% ../nbs/13_study.ipynb #2fb44376
 REGIME = dict(success_low=0.10, success_high=0.60, subtasks=3, share=0.05)  # the regime, fixed before Stage III
 
 def regime_check(task_outputs: dict,  # a run's outputs: "advantages" (chunk labels), optionally "trials"
@@ -400,7 +400,7 @@ def run_study(cfg: StudyConfig | None = None,  # settings
     with atomic_path(out / "config.json") as tmp: tmp.write_text(json.dumps(asdict(cfg), indent=1))
     return res
 
-# %% ../nbs/13_study.ipynb #84701f83
+# %% ../nbs/13_study.ipynb #b2c4a5f7
 def run_seed(cfg: StudyConfig, seed: int, out_dir="data/sim", work_dir="data/sim/_work", log=print) -> dict:
     "Run (or resume) the study under pipeline seed `seed`: outputs in `out_dir/seed-<seed>/`."
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
@@ -473,7 +473,7 @@ def trial_findings(trials: pd.DataFrame,  # validated trial records, with `init_
     out["p_holm"] = holm(out.p.to_numpy())
     return out.assign(holds=out.ci_above_zero & (out.p_holm < 0.05))
 
-# %% ../nbs/13_study.ipynb #6bc95dbf
+# %% ../nbs/13_study.ipynb #75b51bea
 def _separated(rq1: pd.DataFrame, diagnostic: str) -> bool:
     "n-step TD's CI above Q−V's for every critic that has both, on every task and seed."
     d = rq1[(rq1.diagnostic == diagnostic) & rq1.critic.isin(["IQL", "SARSA", "ALOE"])]

@@ -128,7 +128,8 @@ def test_seeds_are_pooled_with_a_seed_level_ci(study, tmp_path):
     shutil.copytree(out / "seed-0", out / "seed-1")
     tr = pd.read_csv(out / "seed-1" / "trials.csv")
     tr = tr.assign(init_id=tr.init_id + 1000, completed=np.where(tr.condition == "Weight", tr.n_subtasks, 0))   # seed 1: Weight always done
-    tr.assign(success=tr.completed == tr.n_subtasks).to_csv(out / "seed-1" / "trials.csv", index=False)
+    tr.assign(success=tr.completed == tr.n_subtasks, progress=tr.completed / tr.n_subtasks,
+              termination=np.where(tr.completed == tr.n_subtasks, "success", "timeout")).to_csv(out / "seed-1" / "trials.csv", index=False)
     p = pool_seeds(out, n_boot=200)
     assert sorted(p["trials"].seed.unique()) == [0, 1] and p["trials"].trial.is_unique
     st = pd.read_csv(out / "seeds.csv")
