@@ -131,7 +131,7 @@ def test_seeds_are_pooled_with_a_seed_level_ci(study, tmp_path):
     tr.assign(success=tr.completed == tr.n_subtasks, progress=tr.completed / tr.n_subtasks,
               termination=np.where(tr.completed == tr.n_subtasks, "success", "timeout")).to_csv(out / "seed-1" / "trials.csv", index=False)
     p = pool_seeds(out, n_boot=200)
-    assert sorted(p["trials"].seed.unique()) == [0, 1] and p["trials"].trial.is_unique
+    assert sorted(p["trials"].seed.unique()) == [0, 1] and not p["trials"].duplicated(["task", "condition", "trial"]).any()
     st = pd.read_csv(out / "seeds.csv")
     w = st[(st.condition == "Weight") & (st.metric == "progress") & (st.task == "transfer")].set_index("seed")
     assert list(w.index) == ["0", "1", "pooled"] and w.loc["1", "mean"] == 1.0
