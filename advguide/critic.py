@@ -225,12 +225,17 @@ def sampler_name(sampler) -> str | None:
     return str(getattr(sampler, "name", None) or type(sampler).__name__)
 
 # %% ../nbs/03_critic.ipynb #54a4896b
-def _check_row_sampler(sampler, data: CriticData):
-    "ValueError unless a row sampler's chunks are (N, k, C, A) for the critic's N rows and (C, A) action chunks."
+def _check_row_sampler(sampler, data: CriticData,
+                       k: int,  # chunks the critic asks per row (CriticConfig.policy_samples)
+                       ):
+    "ValueError unless a row sampler's chunks are (N, K >= k, C, A) for the critic's N rows and (C, A) action chunks."
     shape = tuple(sampler.chunks.shape)
     if len(shape) != 4 or shape[0] != data.n or shape[2:] != data.chunk_shape:
         raise ValueError(f"the row sampler {sampler_name(sampler)!r} holds chunks of shape {shape}, the critic needs "
                          f"({data.n}, k, {data.chunk_shape[0]}, {data.chunk_shape[1]}): sample it for this chunk table")
+    if k > shape[1]:
+        raise ValueError(f"policy_samples={k} but the row sampler {sampler_name(sampler)!r} sampled {shape[1]} chunks per row: "
+                         f"sample it with k >= {k}, or set policy_samples <= {shape[1]}")
 
 # %% ../nbs/03_critic.ipynb #3d6419e7
 class Critic(nn.Module):
@@ -251,7 +256,7 @@ class Critic(nn.Module):
         self.gen = torch.Generator(device=data.img.device).manual_seed(cfg.seed + 1)   # ALOE's action sampling
         self.act_shape = tuple(data.act.shape[1:])
         self.by_row, self.sampler_name = bool(getattr(sampler, "by_row", False)), sampler_name(sampler)
-        if self.by_row: _check_row_sampler(sampler, data)
+        if self.by_row: _check_row_sampler(sampler, data, cfg.policy_samples)
 
 # %% ../nbs/03_critic.ipynb #c7a1b201
 @patch

@@ -86,9 +86,9 @@ def test_aloe_trains_with_the_vla_and_records_it(synth, sampled, tmp_path):
     for other in (None, sampled["pi05"][-1]):
         with pytest.raises(ValueError, match="trained on other data"):
             train_critic(table, feats, cfg, sampler=other, ckpt_dir=tmp_path / "ck", device="cpu", progress=False)
-    with pytest.raises(ValueError, match="3 chunks asked per row"):
-        critic_outputs(train_critic(table, feats, CriticConfig("aloe", updates=1, batch_size=8, policy_samples=3), sampler=vs,
-                                    device="cpu", progress=False)[0])
+    with pytest.raises(ValueError, match="policy_samples=3 .* sampled 2 chunks per row"):     # refused before any training
+        train_critic(table, feats, CriticConfig("aloe", updates=1, batch_size=8, policy_samples=3), sampler=vs, device="cpu",
+                     progress=False)
 
 def test_a_policy_chunk_shorter_than_the_table_is_refused(synth):
     table, _, ds = synth
