@@ -7,7 +7,8 @@ from __future__ import annotations
 import json
 import logging
 from collections import deque
-from contextlib import contextmanager
+import time
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from unittest import mock
 import numpy as np
@@ -27,8 +28,10 @@ requires("lerobot", "torch", "lerobot", user=__name__)
 
 # %% ../nbs/14_lerobot.ipynb #ed84db70h
 import torch
+import torch.distributed as dist
 from fastcore.basics import patch
 import lerobot.utils.sample_weighting as lerobot_sw
+from lerobot.utils.utils import has_method
 from lerobot.utils.sample_weighting import SampleWeighter
 from .core import atomic_path, data_fingerprint
 from .data import DatasetError, read_frames, read_info
@@ -90,7 +93,11 @@ def _check_frames(frames: pd.DataFrame, where) -> pd.DataFrame:
     if dup.any(): raise DatasetError(f"{where}: frame index {int(frames['index'][dup].iloc[0])} appears twice; rebuild it with advguide construct")
     return frames
 
-def exposure_summary(frames: pd.DataFrame, beta: float = 1.0, clip: float = 2.0, q: float = 0.5) -> dict:
+def exposure_summary(frames: pd.DataFrame,  # the frames of a weights file (z, human, source)
+                     beta: float = 1.0,  # Weight's temperature
+                     clip: float = 2.0,  # Weight's clip c
+                     q: float = 0.5,  # Filter's quantile (here over the whole file)
+                     ) -> dict:
     "ESS, ESS fraction and weight mass per source of the whole file under DAgger, Weight and Filter."
     z, h, src = frames.z.to_numpy(np.float64), frames.human.to_numpy(bool), frames.source.to_numpy()
     out = {"beta": beta, "clip": clip, "q": q, "n_frames": len(frames), "conditions": {}}
@@ -234,12 +241,11 @@ def record(self: AdvantageWeighter, w: torch.Tensor, source: torch.Tensor) -> di
 # %% ../nbs/14_lerobot.ipynb #a58c5b0d
 def dist_world() -> int:
     "The torch.distributed world size (1 when not initialised)."
-    import torch.distributed as dist
     return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
 
-def all_gather_1d(x: torch.Tensor) -> torch.Tensor:
+def all_gather_1d(x: torch.Tensor,  # this process's 1-D tensor (any length)
+                  ) -> torch.Tensor:
     "Every process's 1-D tensor `x`, concatenated in rank order (lengths may differ)."
-    import torch.distributed as dist
     n = torch.tensor([x.numel()], device=x.device)
     ns = [torch.zeros_like(n) for _ in range(dist.get_world_size())]
     dist.all_gather(ns, n)
@@ -266,9 +272,23 @@ def stock_update_policy():
     if lt.update_policy is not update_policy: _STOCK.setdefault("update_policy", lt.update_policy)
     return _STOCK["update_policy"]
 
+def _weight_sum(w: torch.Tensor,  # this process's batch weights
+                sample_weighter,  # who made them (named in the message)
+                ) -> torch.Tensor:
+    "sum(w) over the global batch (one all-reduce); a ValueError naming the weighter for a negative or non-finite weight."
+    red = torch.stack([w.detach().float().sum(), (w.detach() < 0).sum().float()])
+    if dist_world() > 1: dist.all_reduce(red)                                      # every process sees the same verdict
+    den, neg = red[0], int(red[1])
+    if neg or not torch.isfinite(den):
+        who = type(sample_weighter).__name__
+        if isinstance(sample_weighter, AdvantageWeighter): who += f" ({sample_weighter.where})"
+        why = f"{neg} negative weights" if neg else f"weights whose sum is not finite ({float(den)})"
+        raise ValueError(f"sample weighter {who}: the global batch has {why}; Eq. 5 needs finite weights >= 0: "
+                         "fix the weighter (an advguide weights file: re-run advguide construct)")
+    return den
+
 def _skip_step(train_metrics, optimizer, lr_scheduler, sample_weighter, start):
     "No update: the global batch's weights sum to 0."
-    import time
     optimizer.zero_grad()
     if lr_scheduler is not None: lr_scheduler.step()
     if isinstance(sample_weighter, AdvantageWeighter): sample_weighter.skipped += 1
@@ -279,16 +299,15 @@ def _skip_step(train_metrics, optimizer, lr_scheduler, sample_weighter, start):
 
 # %% ../nbs/14_lerobot.ipynb #daf8f809
 def update_policy(train_metrics,  # lerobot's MetricsTracker
-                  policy, batch, optimizer,
+                  policy,  # the (accelerate-prepared) policy: `forward(batch, reduction="none")` gives per-sample losses
+                  batch: dict,  # this process's batch (with lerobot's frame `index`)
+                  optimizer,  # the torch optimizer
                   grad_clip_norm: float,  # <= 0: no clipping (the norm is still logged)
                   accelerator,  # accelerate.Accelerator
-                  lr_scheduler=None, lock=None,
+                  lr_scheduler=None,  # stepped after every update, a skipped one too
+                  lock=None,  # lerobot's optimizer-step lock (None: none)
                   sample_weighter=None):  # any lerobot SampleWeighter; AdvantageWeighter's Filter uses the global batch
     "lerobot's `update_policy` with Eq. 5 over the global batch: sum(w l) / sum(w) across all processes."
-    import time
-    import torch.distributed as dist
-    from contextlib import nullcontext
-    from lerobot.utils.utils import has_method
     if sample_weighter is None:
         return stock_update_policy()(train_metrics, policy, batch, optimizer, grad_clip_norm, accelerator=accelerator,
                                      lr_scheduler=lr_scheduler, lock=lock)
@@ -297,12 +316,11 @@ def update_policy(train_metrics,  # lerobot's MetricsTracker
     if torch.cuda.is_available(): torch.cuda.reset_peak_memory_stats()
     get = getattr(sample_weighter, "global_batch_weights", sample_weighter.compute_batch_weights)
     w, stats = get(batch)
-    den = w.detach().float().sum()
-    if dist_world() > 1: dist.all_reduce(den)
+    den = _weight_sum(w, sample_weighter)                                          # NaN / negative: an error, not a skip
     if not den > 0: return _skip_step(train_metrics, optimizer, lr_scheduler, sample_weighter, start)
     with accelerator.autocast():
         per_sample_loss, output_dict = policy.forward(batch, reduction="none")
-        loss = dist_weighted_loss(per_sample_loss, w.to(per_sample_loss.device, torch.float32))
+        loss = dist_weighted_loss(per_sample_loss, w.to(per_sample_loss.device, torch.float32), den=den)
         output_dict = {**(output_dict or {}), **{f"sample_weight_{k}": v for k, v in stats.items()}}
     accelerator.backward(loss)
     if grad_clip_norm > 0: grad_norm = accelerator.clip_grad_norm_(policy.parameters(), grad_clip_norm)
@@ -334,7 +352,12 @@ def dataset_folder(root, repo_id) -> Path:
                          "has no local folder: pass --dataset.root=FOLDER (the dataset advguide construct read)")
     return p
 
-def make_sample_weighter(config, policy, device, dataset_root=None, dataset_repo_id=None):
+def make_sample_weighter(config,  # lerobot's SampleWeightingConfig (`--sample_weighting.*`; None: no weighting)
+                         policy,  # the policy (its config.chunk_size is checked against the file's C)
+                         device,  # where the weights are made
+                         dataset_root=None,  # `--dataset.root`
+                         dataset_repo_id=None,  # `--dataset.repo_id` (its local folder when no root is given)
+                         ):
     "lerobot's `make_sample_weighter` plus type 'advguide': an `AdvantageWeighter` over `config.progress_path`."
     if config is None or config.type != "advguide":
         return LEROBOT_MAKE_SAMPLE_WEIGHTER(config, policy, device, dataset_root=dataset_root, dataset_repo_id=dataset_repo_id)

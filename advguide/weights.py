@@ -112,12 +112,18 @@ def weighted_loss(losses, w):
     return float((ww * l).sum() / ww.sum())
 
 # %% ../nbs/08_weights.ipynb #ff58183b
-def dist_weighted_loss(losses, w):
+def dist_weighted_loss(losses,  # per-sample losses of this process's batch
+                       w,  # their weights
+                       den=None,  # the global sum(w) when the caller has all-reduced it already (None: all-reduce here)
+                       ):
     "Eq. 5 over the global batch under torch.distributed (DDP-averaged gradients match the global objective)."
     import torch, torch.distributed as dist
     if not (dist.is_available() and dist.is_initialized()): return weighted_loss(losses, w)
-    den = _torch_w(losses, w).sum().detach().clone()
-    dist.all_reduce(den)
+    w = _torch_w(losses, w)
+    if den is None:
+        den = w.sum().detach().clone()
+        dist.all_reduce(den)
+    den = torch.as_tensor(den, dtype=w.dtype, device=w.device)
     return (w * losses).sum() * dist.get_world_size() / den.clamp_min(torch.finfo(den.dtype).tiny)
 
 # %% ../nbs/08_weights.ipynb #695ae4ea

@@ -136,16 +136,28 @@ def _frames():
     return pd.DataFrame({"index": np.arange(8), "episode_index": 0, "frame_index": np.arange(8), "row": np.arange(8) // 4,
                          "source": ["rollout"] * 4 + ["demo"] * 4, "human": np.arange(8) >= 4, "u": Z, "z": Z})
 
-def _step(update, condition, rows, ddp: bool):
+def _step(update, condition, rows, ddp: bool, weighter=None):
     from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
     from advguide.lerobot import AdvantageWeighter
     model = _Toy()
     pol = torch.nn.parallel.DistributedDataParallel(model) if ddp else model
     opt = torch.optim.SGD(model.parameters(), lr=1.0)
     meters = MetricsTracker(4, 8, 1, {k: AverageMeter(k, ":.3f") for k in ("loss", "grad_norm", "lr", "update_s")})
-    w = AdvantageWeighter(_frames(), {"chunk_len": 30}, condition=condition, beta=0.5)
+    w = weighter or AdvantageWeighter(_frames(), {"chunk_len": 30}, condition=condition, beta=0.5)
     update(meters, pol, {"x": GX[rows], "y": GY[rows], "index": torch.as_tensor(rows)}, opt, 0.0, _Accel(), sample_weighter=w)
     return torch.cat([p.detach().flatten() for p in model.parameters()])
+
+class _GivenWeights:
+    "A lerobot-style SampleWeighter that hands back fixed weights."
+    def __init__(self, w): self.w = torch.tensor(w)
+    def compute_batch_weights(self, batch): return self.w, {}
+    def get_stats(self): return {}
+
+@pytest.mark.parametrize("w", [[float("nan"), 1.0, 1.0, 1.0], [float("inf"), 0.0, 0.0, 0.0], [1.0, -1.0, 1.0, 1.0]])
+def test_nan_inf_or_negative_weights_stop_training_instead_of_skipping(w):
+    from advguide.lerobot import update_policy
+    with pytest.raises(ValueError, match=r"sample weighter _GivenWeights: .*(not finite|negative)"):
+        _step(update_policy, "weight", np.arange(4), ddp=False, weighter=_GivenWeights(w))
 
 def _dist_worker(rank, world, port, out):
     import os
@@ -155,12 +167,19 @@ def _dist_worker(rank, world, port, out):
     dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
     rows = np.arange(rank * 4, rank * 4 + 4)
     res = {f"{name}_{c}": _step(f, c, rows, ddp=True) for c in ("weight", "filter") for name, f in (("ours", update_policy), ("stock", stock))}
+    from unittest import mock
+    with mock.patch.object(dist, "all_reduce", wraps=dist.all_reduce) as reduce:     # one all-reduce of sum(w) per step
+        _step(update_policy, "weight", rows, ddp=True)
+    res["all_reduce_calls"] = reduce.call_count
     if rank == 0: torch.save(res, out)
     dist.barrier()
     dist.destroy_process_group()
     os._exit(0)                                   # skip finalization: gloo's threads can abort an exiting process
 
 def test_two_process_step_is_the_global_batch_step(tmp_path):
+    """Two CPU processes (torch.multiprocessing, gloo) each step a plain-DDP toy model on half the batch: our step equals one
+    process on the global batch, lerobot's does not, and sum(w) is all-reduced once. Not `accelerate launch --cpu`: the step
+    gets a stand-in accelerator (`_Accel`, the calls update_policy makes) because accelerate's own needs its launcher."""
     import socket
     import torch.multiprocessing as mp
     from advguide.lerobot import update_policy
@@ -170,6 +189,7 @@ def test_two_process_step_is_the_global_batch_step(tmp_path):
     out = tmp_path / "params.pt"
     mp.spawn(_dist_worker, args=(2, port, str(out)), nprocs=2, join=True)
     got = torch.load(out)
+    assert got["all_reduce_calls"] == 1
     for c in ("weight", "filter"):
         ref = _step(update_policy, c, np.arange(8), ddp=False)                          # one process, the global batch
         torch.testing.assert_close(got[f"ours_{c}"], ref, rtol=1e-5, atol=1e-6)
@@ -208,8 +228,11 @@ def test_advguide_train_runs_lerobot_loop_and_checkpoint_reloads(example_weights
             "--steps=2", "--batch_size=4", "--num_workers=0", "--save_freq=2", "--log_freq=1", "--policy.device=cpu",
             "--wandb.enable=false", "--policy.push_to_hub=false", "--seed=0", "--sample_weighting.type=advguide",
             f"--sample_weighting.progress_path={weights}", f"--sample_weighting.extra_params={extra}"]
-    with mock.patch.object(sys, "argv", argv), mock.patch.object(lt, "make_pre_post_processors", with_tokenizer), tiny_pi05_patch():
+    import advguide.lerobot as al
+    with mock.patch.object(sys, "argv", argv), mock.patch.object(lt, "make_pre_post_processors", with_tokenizer), tiny_pi05_patch(), \
+         mock.patch.object(al, "update_policy", wraps=al.update_policy) as ours:           # what advguide_patches puts in lt
         main()
+        assert ours.call_count == 2 and all(c.kwargs["sample_weighter"] is not None for c in ours.call_args_list)  # our step, twice
         ckpt = out / "checkpoints" / "000002" / "pretrained_model"
         back = load_policy(ckpt)                                                          # lerobot's from_pretrained
     assert back.config.type == kind
