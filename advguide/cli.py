@@ -4,12 +4,12 @@
 
 # %% ../nbs/15_cli.ipynb #0d9fb45c
 from __future__ import annotations
-import contextlib, html, inspect, json, shutil, sys, time
+import contextlib, hashlib, html, json, shutil, sys, time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 import numpy as np
 import pandas as pd
-from .core import array_fingerprint, atomic_path, cached, config_key, data_fingerprint, file_fingerprint
+from .core import array_fingerprint, atomic_path, cached, compute_device, config_key, data_fingerprint, file_fingerprint
 from .data import DatasetError, SOURCES, EMPTY_TAKEOVER, HUMAN_RULES, load_chunks, chunk_summary, read_episodes
 from .critic import METHODS, CriticConfig, critic_outputs, load_outputs, save_outputs, train_critic
 from .advantage import CONFIGS, nstep_td, q_minus_v
@@ -21,10 +21,10 @@ from .actor import MAPPINGS
 # %% auto #0
 __all__ = ['ENCODERS', 'ADVANTAGES', 'CRITIC_NAMES', 'WEIGHTINGS', 'USAGE', 'DatasetSpec', 'ConstructConfig', 'parse_config',
            'check_config', 'Stages', 'stage_key', 'run_stage', 'input_labels', 'merged_labels', 'training_dataset',
-           'table_key', 'make_encoder', 'stage_features', 'critic_configs', 'stage_critics', 'constructions',
-           'calibration_key', 'stage_calibration', 'eta_rows', 'stage_diagnostics', 'plot_advantages', 'plot_weights',
-           'takeover_spans', 'report_episodes', 'plot_episodes', 'diagnostics_table', 'write_report', 'construct',
-           'train', 'main']
+           'table_key', 'make_encoder', 'encoder_fingerprint', 'features_key', 'stage_features', 'critic_configs',
+           'aloe_sampler', 'stage_critics', 'constructions', 'calibration_key', 'stage_calibration', 'eta_rows',
+           'stage_diagnostics', 'plot_advantages', 'plot_weights', 'takeover_spans', 'report_episodes', 'plot_episodes',
+           'diagnostics_table', 'write_report', 'construct', 'train', 'main']
 
 # %% ../nbs/15_cli.ipynb #f475243f
 @dataclass
@@ -56,6 +56,8 @@ class ConstructConfig:
     cameras: list[str] | None = None  # camera features to embed (None: all of them)
     critic: CriticConfig = field(default_factory=CriticConfig)  # the critic whose advantages go into the weights file
     compare_critics: list[str] = field(default_factory=list)  # more critics for the diagnostics (iql, sarsa, aloe, mc); same settings
+    aloe_policy: str | None = None  # ALOE's sampler: a local LeRobot pi0.5 / SmolVLA checkpoint (None: linear-Gaussian of the demos)
+    aloe_samples: int = 4  # --aloe_policy: action chunks it samples per chunk (at least --critic.policy_samples)
     advantage: str = "n-step TD"  # the weights file's advantage: n-step TD (Eq. 3) | Q-V
     n: int = 10  # n-step TD horizon, chunks
     mapping: str = "chunk"  # chunk: train with policy chunk_size = chunk_len | containing_chunk: each frame takes its chunk's values
@@ -66,7 +68,7 @@ class ConstructConfig:
     report_episodes: int = 4  # episodes drawn along time in the report
     figure_formats: list[str] = field(default_factory=lambda: ["png", "pdf"])  # the report's figure files (png is the page's)
     device: str | None = None  # cpu | cuda (None: cuda when available)
-    seed: int = 0  # seed of the critics and of the bootstrap
+    seed: int = 0  # seed of the bootstrap CIs and of --aloe_policy's noise (the critics' own: --critic.seed)
 
 # %% ../nbs/15_cli.ipynb #8f1d12d7
 def parse_config(cls,  # the config dataclass
@@ -110,6 +112,14 @@ def check_config(cfg: ConstructConfig) -> ConstructConfig:
     _one_of("--mapping", cfg.mapping, MAPPINGS)
     for flag, v in (("--n", cfg.n), ("--bins", cfg.bins), ("--n_boot", cfg.n_boot), ("--encoder_size", cfg.encoder_size)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 1: raise ValueError(f"{flag}={v!r}: expected a whole number >= 1")
+    if cfg.aloe_policy is not None:
+        if cfg.critic.method != "aloe" and "aloe" not in cfg.compare_critics:
+            raise ValueError("--aloe_policy is ALOE's sampler: add --critic.method=aloe or --compare_critics='[aloe]'")
+        if not (Path(cfg.aloe_policy) / "config.json").is_file():
+            raise ValueError(f"--aloe_policy={cfg.aloe_policy}: not a LeRobot policy checkpoint folder (no config.json)")
+        if isinstance(cfg.aloe_samples, bool) or not isinstance(cfg.aloe_samples, int) or cfg.aloe_samples < cfg.critic.policy_samples:
+            raise ValueError(f"--aloe_samples={cfg.aloe_samples!r}: ALOE averages --critic.policy_samples={cfg.critic.policy_samples} "
+                             f"sampled chunks; give --aloe_samples >= {cfg.critic.policy_samples}")
     if cfg.report_episodes < 0: raise ValueError(f"--report_episodes={cfg.report_episodes}: expected >= 0")
     if "png" not in cfg.figure_formats: raise ValueError(f"--figure_formats={cfg.figure_formats}: the page shows PNGs; include png")
     if cfg.segments is not None and not Path(cfg.segments).is_file():
@@ -214,10 +224,27 @@ def make_encoder(cfg: ConstructConfig):
     return SmolVLMEncoder(cfg.encoder_path, device=cfg.device)
 
 # %% ../nbs/15_cli.ipynb #4c7c411c
+def encoder_fingerprint(path) -> str | None:
+    "A content hash of an encoder checkpoint (a folder's files, or one file); None for no path."
+    if not path: return None
+    p = Path(path)
+    if p.is_file(): return file_fingerprint(p)[:16]
+    if not p.is_dir(): raise ValueError(f"--encoder_path={path}: no such checkpoint file or folder; give a local checkpoint")
+    h = hashlib.sha256()
+    for f in sorted(q for q in p.rglob("*") if q.is_file() and not q.name.startswith(".")):
+        h.update(f.relative_to(p).as_posix().encode() + b"\0")
+        file_fingerprint(f, h)
+    return h.hexdigest()[:16]
+
+def features_key(cfg: ConstructConfig, tkey: str) -> str:
+    "Key of the features stage: the table's key, the encoder and its checkpoint's content (not its path), the features read."
+    enc = encoder_fingerprint(cfg.encoder_path) if cfg.encoder == "smolvlm" else None
+    return stage_key(tkey, cfg.encoder, cfg.encoder_size, enc, cfg.cameras, cfg.state_key, cfg.action_key)
+
 def stage_features(cfg: ConstructConfig, st: Stages, root, table: pd.DataFrame, tkey: str):
     "The chunk features (cached): (ChunkFeatures, key)."
     from advguide.embed import ChunkFeatures, chunk_features
-    key = stage_key(tkey, cfg.encoder, cfg.encoder_size, cfg.encoder_path, cfg.cameras, cfg.state_key, cfg.action_key)
+    key = features_key(cfg, tkey)
     def make(p):
         f = chunk_features(root, table, make_encoder(cfg), cameras=cfg.cameras, state_key=cfg.state_key, action_key=cfg.action_key)
         with open(p, "wb") as fh: np.savez(fh, images=f.images, state=f.state, actions=f.actions, mask=f.mask, cameras=np.array(f.cameras, str))
@@ -232,15 +259,31 @@ def critic_configs(cfg: ConstructConfig) -> dict:
     return out
 
 # %% ../nbs/15_cli.ipynb #37384675
-def stage_critics(cfg: ConstructConfig, st: Stages, table: pd.DataFrame, feats, fkey: str) -> tuple[dict, dict, dict]:
+def aloe_sampler(cfg: ConstructConfig, root, table: pd.DataFrame, cache_dir):
+    "ALOE's sampler: the VLA at `--aloe_policy`, k = `--aloe_samples` chunks per row (sampled once, cached); None: the default."
+    if cfg.aloe_policy is None: return None
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    from advguide import actor
+    from advguide.sampler import vla_sampler
+    pol = actor.load_policy(cfg.aloe_policy, device=str(compute_device(cfg.device)[0]))
+    ds = LeRobotDataset(f"local/{Path(root).name}", root=root)
+    saved = any(Path(cfg.aloe_policy).glob("*processor*.json"))                   # its own normalisation, else the dataset's
+    pre, post = actor.policy_processors(pol, ds.meta.stats, pretrained_path=cfg.aloe_policy if saved else None)
+    with contextlib.redirect_stdout(sys.stderr):
+        return vla_sampler(pol, pre, post, ds, table, k=cfg.aloe_samples, seed=cfg.seed, cache_dir=cache_dir)
+
+def stage_critics(cfg: ConstructConfig, st: Stages, table: pd.DataFrame, feats, fkey: str,
+                  root=None,  # the training dataset (read by `--aloe_policy`'s sampler)
+                  ) -> tuple[dict, dict, dict]:
     "Each critic's outputs (cached): ({name: q, v, v_target frame}, {name: CriticConfig}, {name: key})."
     outs, cfgs, keys = {}, {}, {}
     for m, c in critic_configs(cfg).items():
-        name, key = CRITIC_NAMES[m], stage_key(fkey, asdict(c))
+        sampler = aloe_sampler(cfg, root, table, st.out / "cache") if m == "aloe" else None
+        name, key = CRITIC_NAMES[m], stage_key(fkey, asdict(c), *([sampler.fingerprint] if sampler else []))
         ckpt = st.out / "cache" / f"critic-{m}-{key}.ckpt"                          # a killed run resumes from here
-        def make(p, c=c, ckpt=ckpt):
+        def make(p, c=c, ckpt=ckpt, sampler=sampler):
             with contextlib.redirect_stdout(sys.stderr):                              # fastprogress writes to stdout
-                critic, _ = train_critic(table, feats, c, ckpt_dir=ckpt, device=cfg.device, progress=True)
+                critic, _ = train_critic(table, feats, c, sampler=sampler, ckpt_dir=ckpt, device=cfg.device, progress=True)
             save_outputs(critic_outputs(critic), c, p)
         outs[name], cfgs[name] = load_outputs(run_stage(st, f"critic {m}", st.out / "cache" / f"critic-{m}-{key}.parquet", make))
         shutil.rmtree(ckpt, ignore_errors=True)                                       # the outputs are made: no resume left
@@ -447,7 +490,7 @@ def construct(cfg: ConstructConfig) -> dict:
     table = load_chunks(root, **opts, **_label_kw(cfg))
     tkey = table_key(table, root)
     feats, fkey = stage_features(cfg, st, root, table, tkey)
-    outs, ccfgs, ckeys = stage_critics(cfg, st, table, feats, fkey)
+    outs, ccfgs, ckeys = stage_critics(cfg, st, table, feats, fkey, root)
     adv = constructions(outs, table, cfg.n, cfg.critic.gamma)
     akey = stage_key(sorted(ckeys.items()), cfg.n, cfg.critic.gamma)
     u, z, cal, calkey = stage_calibration(cfg, st, table, adv, outs, akey)
@@ -456,7 +499,8 @@ def construct(cfg: ConstructConfig) -> dict:
     _, keyname = calibration_key(cfg.calibration, table, u)
     meta = {"construction": {"critic": name, "advantage": cfg.advantage, "n": cfg.n, "gamma": cfg.critic.gamma},
             "calibration": {"rule": cfg.calibration, "bins": cfg.bins, "key": keyname, "stats": cal},
-            "critic": asdict(ccfgs[name]), "mapping": cfg.mapping, "episode_labels": None if labels is None else str(opts["episodes"]),
+            "critic": {**asdict(ccfgs[name]), "sampler": outs[name].attrs.get("sampler")},   # ALOE: who sampled its chunks
+            "mapping": cfg.mapping, "episode_labels": None if labels is None else str(opts["episodes"]),
             "inputs": [dict(root=d.root, source=d.source, success=d.success, episodes=d.episodes) for d in cfg.datasets]}
     wpath = run_stage(st, "weights file", out / "weights.parquet",
                       lambda p: write_weights(p, weight_frames(table, u, z, root), root, meta), cache=False)
@@ -480,10 +524,7 @@ USAGE = """usage: advguide {construct,train} [--help] ...
 
 def train(args: list[str]) -> int:
     "`advguide train`: `advguide.lerobot.main` (the `advguide-train` launcher) with `args` unchanged."
-    from advguide import lerobot
-    launch = getattr(lerobot, "main", None)
-    if launch is None: raise RuntimeError("advguide.lerobot has no launcher `main` in this version; update advguide")
-    if inspect.signature(launch).parameters: return launch(list(args)) or 0
+    from advguide.lerobot import main as launch
     old = sys.argv
     sys.argv = ["advguide train", *args]
     try: return launch() or 0

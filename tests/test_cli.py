@@ -79,12 +79,48 @@ def test_merged_cached_and_recomputed(tmp_path, inputs):
     with pytest.raises(DatasetError, match="another version of the data"): read_weights(out / "weights.parquet", root)
 
 def test_help_for_both_commands():
-    import advguide.lerobot
-    if not hasattr(advguide.lerobot, "main"): pytest.skip("advguide.lerobot.main (the advguide-train launcher) is not there yet")
     for cmd, flag in (("construct", "--critic.updates"), ("train", "--sample_weighting")):
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf), pytest.raises(SystemExit) as e: main([cmd, "--help"])
         assert e.value.code == 0 and flag in buf.getvalue()
+        if cmd == "construct":                                            # --seed says what it seeds, and what it does not
+            assert "seed of the bootstrap CIs" in buf.getvalue() and "--aloe_policy" in buf.getvalue()
+
+def test_features_key_follows_the_encoder_checkpoint_content(tmp_path):
+    "The features cache is keyed by the encoder checkpoint's files, not its path: new weights at the same path, new features."
+    from advguide.cli import ConstructConfig, DatasetSpec, features_key
+    ck = tmp_path / "smolvlm"
+    ck.mkdir()
+    (ck / "config.json").write_text("{}")
+    (ck / "model.safetensors").write_bytes(b"a" * 1000)
+    cfg = ConstructConfig(datasets=[DatasetSpec(str(tmp_path))], encoder="smolvlm", encoder_path=str(ck))
+    key = features_key(cfg, "table")
+    assert features_key(cfg, "table") == key and features_key(cfg, "other table") != key
+    (ck / "model.safetensors").write_bytes(b"b" * 1000)                  # the same path, another checkpoint
+    assert features_key(cfg, "table") != key
+    with pytest.raises(ValueError, match="--encoder_path=.*nowhere.*no such checkpoint"):
+        features_key(ConstructConfig(encoder="smolvlm", encoder_path=str(tmp_path / "nowhere")), "table")
+
+def test_aloe_with_a_tiny_smolvla_as_its_sampler(tmp_path):
+    "`--aloe_policy`: a LeRobot checkpoint folder samples ALOE's chunks; the weights file records that sampler."
+    pytest.importorskip("lerobot.policies.smolvla.modeling_smolvla")
+    from unittest import mock
+    import advguide.actor
+    from advguide.tiny import tiny_smolvla, tiny_tokenizer
+    pol = tiny_smolvla(seed=0, path=tmp_path / "vlm", chunk=32)                        # chunk_size >= C = 30
+    pol.save_pretrained(tmp_path / "policy")
+    stock, tok = advguide.actor.policy_processors, tiny_tokenizer()
+    offline = lambda *a, **k: stock(*a, **{**k, "tokenizer": tok})                      # SmolVLA's names a Hub tokenizer
+    args = [f"--datasets=[{{root: {example_root()}}}]", f"--output_dir={tmp_path / 'out'}", "--critic.method=aloe",
+            f"--aloe_policy={tmp_path / 'policy'}", "--aloe_samples=2", "--critic.policy_samples=2", "--n_boot=20"]
+    with mock.patch.object(advguide.actor, "policy_processors", offline):
+        stages = construct(*args)
+    assert stages["critic aloe"] == "made"
+    frames, meta = read_weights(tmp_path / "out" / "weights.parquet", example_root())
+    assert meta["construction"]["critic"] == "ALOE" and meta["critic"]["sampler"].startswith("vla:smolvla-")
+    assert len(list((tmp_path / "out" / "cache").glob("vla-smolvla-*.npy"))) == 1           # sampled once, cached
+    with pytest.raises(ValueError, match="--aloe_samples=1: .*--critic.policy_samples=2"):
+        construct(*args, "--aloe_samples=1")
 
 def test_example_with_the_installed_command(tmp_path):
     "The console script on the bundled example: the weights file and report; a bad dataset is one error line, exit status 2."
