@@ -480,7 +480,7 @@ def write_report(out: Path, cfg: ConstructConfig, table, u, z, frames, exposure:
 # %% ../nbs/15_cli.ipynb #792f9f07
 def construct(cfg: ConstructConfig) -> dict:
     "Run (or resume) every stage of `cfg`; returns the paths of the training dataset, the weights file and the report."
-    from advguide.lerobot import read_weights, weight_frames, write_weights
+    from advguide.lerobot import read_exposure, read_weights, weight_frames, write_weights
     check_config(cfg)
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -504,8 +504,8 @@ def construct(cfg: ConstructConfig) -> dict:
             "inputs": [dict(root=d.root, source=d.source, success=d.success, episodes=d.episodes) for d in cfg.datasets]}
     wpath = run_stage(st, "weights file", out / "weights.parquet",
                       lambda p: write_weights(p, weight_frames(table, u, z, root), root, meta), cache=False)
-    frames, _ = read_weights(wpath, root)
-    exposure = json.loads((out / "weights.exposure.json").read_text())
+    frames, wmeta = read_weights(wpath, root)
+    exposure = read_exposure(wpath, frames, wmeta)                                  # the JSON of this very parquet
     summary = {"training dataset": str(root), "weights": str(wpath), "frames": len(frames), "chunks": len(table),
                "episodes": int(table.episode.nunique()), "chunk_len": int(table.attrs["chunk_len"]), "fps": table.attrs["fps"]}
     report = run_stage(st, "report", out / "report.html", cache=False,

@@ -19,9 +19,9 @@ from .core import requires
 
 # %% auto #0
 __all__ = ['FRAME_COLUMNS', 'META_KEY', 'META_REQUIRED', 'CLI_FIXES', 'LEROBOT_MAKE_SAMPLE_WEIGHTER', 'EXTRA_PARAMS',
-           'weight_frames', 'exposure_summary', 'write_weights', 'read_weights', 'AdvantageWeighter', 'dist_world',
-           'all_gather_1d', 'stock_update_policy', 'update_policy', 'dataset_folder', 'make_sample_weighter',
-           'advguide_patches', 'main']
+           'weight_frames', 'exposure_summary', 'frames_fingerprint', 'exposure_path', 'write_weights', 'read_weights',
+           'read_exposure', 'AdvantageWeighter', 'dist_world', 'all_gather_1d', 'stock_update_policy', 'update_policy',
+           'dataset_folder', 'make_sample_weighter', 'advguide_patches', 'main']
 
 # %% ../nbs/14_lerobot.ipynb #ed84db70r
 requires("lerobot", "torch", "lerobot", user=__name__)
@@ -33,7 +33,7 @@ from fastcore.basics import patch
 import lerobot.utils.sample_weighting as lerobot_sw
 from lerobot.utils.utils import has_method
 from lerobot.utils.sample_weighting import SampleWeighter
-from .core import atomic_path, data_fingerprint
+from .core import array_fingerprint, atomic_path, data_fingerprint
 from .data import DatasetError, read_frames, read_info
 from .weights import (CONDITIONS, advantage_weights, batch_weights, dist_weighted_loss, effective_sample_size, exposure,
                               filter_weights)
@@ -106,6 +106,18 @@ def exposure_summary(frames: pd.DataFrame,  # the frames of a weights file (z, h
         out["conditions"][cond] = exposure(w, src) if w.sum() > 0 else {"mean": 0.0, "max": 0.0, "ess": 0.0, "ess_frac": 0.0}
     return out
 
+def frames_fingerprint(frames: pd.DataFrame,  # the frames of a weights file
+                       ) -> str:
+    "A content hash of a weights file's frames (FRAME_COLUMNS), as its exposure JSON records it."
+    cast = {"index": np.int64, "episode_index": np.int64, "frame_index": np.int64, "row": np.int64, "human": bool,
+            "u": np.float64, "z": np.float64}
+    return array_fingerprint(*[frames[c].astype(str).to_numpy() if c == "source" else frames[c].to_numpy(cast[c])
+                               for c in FRAME_COLUMNS])
+
+def exposure_path(path) -> Path:
+    "The exposure JSON beside the weights file at `path`: `<stem>.exposure.json`."
+    return Path(path).parent / f"{Path(path).stem}.exposure.json"
+
 def write_weights(path,  # the parquet file to write
                   frames: pd.DataFrame,  # `weight_frames` of the dataset at `root`
                   root,  # the training dataset's folder
@@ -124,13 +136,14 @@ def write_weights(path,  # the parquet file to write
     tab = pa.Table.from_pandas(frames[list(FRAME_COLUMNS)].reset_index(drop=True), preserve_index=False)
     tab = tab.replace_schema_metadata({**(tab.schema.metadata or {}), META_KEY: json.dumps(md, default=str).encode()})
     with atomic_path(path) as tmp: pq.write_table(tab, tmp)
-    with atomic_path(path.parent / f"{path.stem}.exposure.json") as tmp:
-        tmp.write_text(json.dumps(exposure_summary(frames), indent=1))
+    ex = {**exposure_summary(frames), "weights_file": path.name, "dataset_fingerprint": md["dataset_fingerprint"],
+          "frames_fingerprint": frames_fingerprint(frames)}                         # links the JSON to this parquet
+    with atomic_path(exposure_path(path)) as tmp: tmp.write_text(json.dumps(ex, indent=1))
     return path
 
 # %% ../nbs/14_lerobot.ipynb #56e977b2
 def read_weights(path,  # an advguide weights file (`write_weights`)
-                 root=None,  # the training dataset's folder: its fingerprint must be the file's
+                 root=None,  # the training dataset's folder: its fingerprint must be the file's, its frames the file's
                  ) -> tuple[pd.DataFrame, dict]:
     "The frames and the metadata of a weights file (checked against the dataset at `root` when given)."
     path = Path(path)
@@ -146,7 +159,31 @@ def read_weights(path,  # an advguide weights file (`write_weights`)
         raise DatasetError(f"{path}: the weights were made from another version of the data (fingerprint "
                            f"{meta.get('dataset_fingerprint')} of {meta.get('dataset_root')}, {root} is now {fp}); "
                            "re-run advguide construct on this dataset")
+    if root is not None: _check_coverage(frames, root, path)
     return frames, meta
+
+def _check_coverage(frames: pd.DataFrame, root, where):
+    "A DatasetError naming the first missing frame unless the frames are every frame of the dataset at `root`."
+    have = np.sort(read_frames(root, ["index"])["index"].astype(np.int64))
+    got = np.sort(frames["index"].to_numpy(np.int64))
+    if np.array_equal(have, got): return
+    miss, extra = np.setdiff1d(have, got), np.setdiff1d(got, have)
+    first = f"first missing frame index {int(miss[0])}" if len(miss) else f"frame index {int(extra[0])} is not in the dataset"
+    raise DatasetError(f"{where}: covers {len(got)} of the {len(have)} frames of {root} ({first}); lerobot samples every frame: "
+                       "re-run advguide construct on this dataset")
+
+def read_exposure(path,  # the weights file (its `<stem>.exposure.json` is read)
+                  frames: pd.DataFrame,  # its frames (`read_weights`)
+                  meta: dict,  # its metadata
+                  ) -> dict:
+    "The exposure statistics of the weights file at `path`; a DatasetError when the JSON was written for other frames."
+    p = exposure_path(path)
+    if not p.is_file(): raise DatasetError(f"{p}: no such file; re-run advguide construct (it writes it beside {Path(path).name})")
+    ex = json.loads(p.read_text())
+    if (ex.get("frames_fingerprint"), ex.get("dataset_fingerprint")) != (frames_fingerprint(frames), meta.get("dataset_fingerprint")):
+        raise DatasetError(f"{p}: not the statistics of {path} (written for {ex.get('weights_file')!r}, other frames or data); "
+                           "re-run advguide construct, which writes both")
+    return ex
 
 # %% ../nbs/14_lerobot.ipynb #d50e850a
 CLI_FIXES = ("train with --policy.chunk_size=C (and --policy.n_action_steps at most C), or accept that each frame takes the "
@@ -342,15 +379,18 @@ def update_policy(train_metrics,  # lerobot's MetricsTracker
 LEROBOT_MAKE_SAMPLE_WEIGHTER = lerobot_sw.make_sample_weighter  # lerobot's own factory (rabc, uniform)
 EXTRA_PARAMS = ("condition", "beta", "clip", "q", "mapping")  # --sample_weighting.extra_params keys of type advguide
 
-def dataset_folder(root, repo_id) -> Path:
-    "The training dataset's local folder: `--dataset.root`, else lerobot's `$HF_LEROBOT_HOME/<repo_id>`."
+def dataset_folder(root,  # `--dataset.root` (None: where lerobot keeps `repo_id`)
+                   repo_id,  # `--dataset.repo_id`
+                   ) -> Path:
+    "The training dataset's folder: `--dataset.root`, else lerobot's own ($HF_LEROBOT_HOME/<repo_id> or its Hub cache)."
     if root is not None: return Path(root)
-    from lerobot.utils.constants import HF_LEROBOT_HOME
-    p = Path(HF_LEROBOT_HOME) / repo_id if repo_id else None
-    if p is None or not (p / "meta" / "info.json").is_file():
-        raise ValueError(f"--sample_weighting.type=advguide checks the weights file against the dataset's files, and {repo_id!r} "
-                         "has no local folder: pass --dataset.root=FOLDER (the dataset advguide construct read)")
-    return p
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    why = "no --dataset.repo_id"
+    if repo_id:
+        try: return Path(LeRobotDatasetMetadata(repo_id).root)                      # lerobot's resolution, as train() does
+        except Exception as e: why = f"{type(e).__name__}: {str(e)[:200]}"
+    raise ValueError(f"--sample_weighting.type=advguide checks the weights file against the dataset's files, and {repo_id!r} "
+                     f"has no local folder ({why}): pass --dataset.root=FOLDER (the dataset advguide construct read)")
 
 def make_sample_weighter(config,  # lerobot's SampleWeightingConfig (`--sample_weighting.*`; None: no weighting)
                          policy,  # the policy (its config.chunk_size is checked against the file's C)

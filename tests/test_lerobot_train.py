@@ -71,10 +71,44 @@ def test_weighter_refuses_missing_index_chunk_mismatch_and_stale_files(example_w
         with pytest.raises(DatasetError, match="another version of the data"):
             factory(cfg(mapping="containing_chunk"), pol, "cpu", dataset_root=str(stale))
         with pytest.raises(ValueError, match="unknown keys"): factory(cfg(betta=1.0), pol, "cpu", dataset_root=str(root))
-        other = write_weights(tmp_path / "other.parquet", frames.iloc[:100], root, META)          # foreign / partial file
-        ow = factory(SampleWeightingConfig(type="advguide", progress_path=str(other), extra_params={"mapping": "containing_chunk"}),
-                     pol, "cpu", dataset_root=str(root))
-        with pytest.raises(DatasetError, match="frame index 500"): ow.compute_batch_weights({"index": torch.tensor([500])})
+        other = write_weights(tmp_path / "other.parquet", frames.iloc[:100], root, META)          # a partial file: refused at startup
+        with pytest.raises(DatasetError, match=r"covers 100 of the \d+ frames .*first missing frame index 100.*re-run advguide construct"):
+            factory(SampleWeightingConfig(type="advguide", progress_path=str(other), extra_params={"mapping": "containing_chunk"}),
+                    pol, "cpu", dataset_root=str(root))
+    ow = AdvantageWeighter(frames.iloc[:100], META | {"chunk_len": 30}, chunk_size=30)       # no dataset to check: at batch time
+    with pytest.raises(DatasetError, match="frame index 500"): ow.compute_batch_weights({"index": torch.tensor([500])})
+
+def test_exposure_json_must_belong_to_its_weights_file(example_weights, tmp_path):
+    "The parquet and its exposure JSON are two writes: the JSON names the frames it summarises, and a foreign one is refused."
+    from advguide.lerobot import read_exposure
+    root, table, frames, path = example_weights
+    a = write_weights(tmp_path / "a.parquet", frames, root, META)
+    b = write_weights(tmp_path / "b.parquet", frames.assign(z=-frames.z), root, META)
+    fa, ma = read_weights(a, root)
+    assert read_exposure(a, fa, ma)["conditions"]["weight"]["ess_frac"] > 0
+    shutil.copy(tmp_path / "b.exposure.json", tmp_path / "a.exposure.json")                   # b's statistics beside a
+    with pytest.raises(DatasetError, match=r"a\.exposure\.json.*not the statistics of .*a\.parquet.*re-run advguide construct"):
+        read_exposure(a, fa, ma)
+    (tmp_path / "b.exposure.json").unlink()
+    with pytest.raises(DatasetError, match=r"b\.exposure\.json: no such file"): read_exposure(b, *read_weights(b, root))
+
+def test_dataset_folder_is_where_lerobot_keeps_a_hub_dataset(example_weights, tmp_path, monkeypatch):
+    "Without --dataset.root the weights are checked against the folder lerobot reads: $HF_LEROBOT_HOME/<repo_id> or its Hub cache."
+    import lerobot.datasets.dataset_metadata as dm
+    from advguide.lerobot import dataset_folder
+    root = example_weights[0]
+    home = tmp_path / "lerobot_home"
+    monkeypatch.setattr(dm, "HF_LEROBOT_HOME", home)                                          # HF_LEROBOT_HOME=tmp, as lerobot reads it
+    monkeypatch.setattr(dm, "HF_LEROBOT_HUB_CACHE", home / "hub")
+    snap = home / "hub" / "datasets--me--synth" / "snapshots" / "abc123"                      # what snapshot_download left there
+    shutil.copytree(root, snap)
+    monkeypatch.setattr(dm, "get_safe_version", lambda repo_id, version, **k: version)        # offline: no Hub lookups
+    monkeypatch.setattr(dm, "snapshot_download", lambda repo_id, cache_dir=None, **k: str(cache_dir / "datasets--me--synth" / "snapshots" / "abc123"))
+    assert dataset_folder(None, "me/synth") == snap
+    read_weights(example_weights[3], dataset_folder(None, "me/synth"))                        # the same data: accepted
+    shutil.copytree(root, home / "me" / "local")
+    assert dataset_folder(None, "me/local") == home / "me" / "local"
+    assert dataset_folder(str(root), "me/synth") == root
 
 def test_zero_weights_on_half_the_batch_is_training_on_the_other_half(tmp_path):
     "A real tiny SmolVLA, one step of our update_policy: DAgger with the second half robot-executed == SFT on the first half."
