@@ -7,7 +7,8 @@ from __future__ import annotations
 import json
 import logging
 from collections import deque
-from contextlib import contextmanager
+import time
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from unittest import mock
 import numpy as np
@@ -18,19 +19,21 @@ from .core import requires
 
 # %% auto #0
 __all__ = ['FRAME_COLUMNS', 'META_KEY', 'META_REQUIRED', 'CLI_FIXES', 'LEROBOT_MAKE_SAMPLE_WEIGHTER', 'EXTRA_PARAMS',
-           'weight_frames', 'exposure_summary', 'write_weights', 'read_weights', 'AdvantageWeighter', 'dist_world',
-           'all_gather_1d', 'stock_update_policy', 'update_policy', 'dataset_folder', 'make_sample_weighter',
-           'advguide_patches', 'main']
+           'weight_frames', 'exposure_summary', 'frames_fingerprint', 'exposure_path', 'write_weights', 'read_weights',
+           'read_exposure', 'AdvantageWeighter', 'dist_world', 'all_gather_1d', 'stock_update_policy', 'update_policy',
+           'dataset_folder', 'make_sample_weighter', 'advguide_patches', 'main']
 
 # %% ../nbs/14_lerobot.ipynb #ed84db70r
 requires("lerobot", "torch", "lerobot", user=__name__)
 
 # %% ../nbs/14_lerobot.ipynb #ed84db70h
 import torch
+import torch.distributed as dist
 from fastcore.basics import patch
 import lerobot.utils.sample_weighting as lerobot_sw
+from lerobot.utils.utils import has_method
 from lerobot.utils.sample_weighting import SampleWeighter
-from .core import atomic_path, data_fingerprint
+from .core import array_fingerprint, atomic_path, data_fingerprint
 from .data import DatasetError, read_frames, read_info
 from .weights import (CONDITIONS, advantage_weights, batch_weights, dist_weighted_loss, effective_sample_size, exposure,
                               filter_weights)
@@ -90,7 +93,11 @@ def _check_frames(frames: pd.DataFrame, where) -> pd.DataFrame:
     if dup.any(): raise DatasetError(f"{where}: frame index {int(frames['index'][dup].iloc[0])} appears twice; rebuild it with advguide construct")
     return frames
 
-def exposure_summary(frames: pd.DataFrame, beta: float = 1.0, clip: float = 2.0, q: float = 0.5) -> dict:
+def exposure_summary(frames: pd.DataFrame,  # the frames of a weights file (z, human, source)
+                     beta: float = 1.0,  # Weight's temperature
+                     clip: float = 2.0,  # Weight's clip c
+                     q: float = 0.5,  # Filter's quantile (here over the whole file)
+                     ) -> dict:
     "ESS, ESS fraction and weight mass per source of the whole file under DAgger, Weight and Filter."
     z, h, src = frames.z.to_numpy(np.float64), frames.human.to_numpy(bool), frames.source.to_numpy()
     out = {"beta": beta, "clip": clip, "q": q, "n_frames": len(frames), "conditions": {}}
@@ -98,6 +105,18 @@ def exposure_summary(frames: pd.DataFrame, beta: float = 1.0, clip: float = 2.0,
         w = batch_weights(cond, z=z, human=h, beta=beta, clip=clip, q=q)
         out["conditions"][cond] = exposure(w, src) if w.sum() > 0 else {"mean": 0.0, "max": 0.0, "ess": 0.0, "ess_frac": 0.0}
     return out
+
+def frames_fingerprint(frames: pd.DataFrame,  # the frames of a weights file
+                       ) -> str:
+    "A content hash of a weights file's frames (FRAME_COLUMNS), as its exposure JSON records it."
+    cast = {"index": np.int64, "episode_index": np.int64, "frame_index": np.int64, "row": np.int64, "human": bool,
+            "u": np.float64, "z": np.float64}
+    return array_fingerprint(*[frames[c].astype(str).to_numpy() if c == "source" else frames[c].to_numpy(cast[c])
+                               for c in FRAME_COLUMNS])
+
+def exposure_path(path) -> Path:
+    "The exposure JSON beside the weights file at `path`: `<stem>.exposure.json`."
+    return Path(path).parent / f"{Path(path).stem}.exposure.json"
 
 def write_weights(path,  # the parquet file to write
                   frames: pd.DataFrame,  # `weight_frames` of the dataset at `root`
@@ -117,13 +136,14 @@ def write_weights(path,  # the parquet file to write
     tab = pa.Table.from_pandas(frames[list(FRAME_COLUMNS)].reset_index(drop=True), preserve_index=False)
     tab = tab.replace_schema_metadata({**(tab.schema.metadata or {}), META_KEY: json.dumps(md, default=str).encode()})
     with atomic_path(path) as tmp: pq.write_table(tab, tmp)
-    with atomic_path(path.parent / f"{path.stem}.exposure.json") as tmp:
-        tmp.write_text(json.dumps(exposure_summary(frames), indent=1))
+    ex = {**exposure_summary(frames), "weights_file": path.name, "dataset_fingerprint": md["dataset_fingerprint"],
+          "frames_fingerprint": frames_fingerprint(frames)}                         # links the JSON to this parquet
+    with atomic_path(exposure_path(path)) as tmp: tmp.write_text(json.dumps(ex, indent=1))
     return path
 
 # %% ../nbs/14_lerobot.ipynb #56e977b2
 def read_weights(path,  # an advguide weights file (`write_weights`)
-                 root=None,  # the training dataset's folder: its fingerprint must be the file's
+                 root=None,  # the training dataset's folder: its fingerprint must be the file's, its frames the file's
                  ) -> tuple[pd.DataFrame, dict]:
     "The frames and the metadata of a weights file (checked against the dataset at `root` when given)."
     path = Path(path)
@@ -139,7 +159,31 @@ def read_weights(path,  # an advguide weights file (`write_weights`)
         raise DatasetError(f"{path}: the weights were made from another version of the data (fingerprint "
                            f"{meta.get('dataset_fingerprint')} of {meta.get('dataset_root')}, {root} is now {fp}); "
                            "re-run advguide construct on this dataset")
+    if root is not None: _check_coverage(frames, root, path)
     return frames, meta
+
+def _check_coverage(frames: pd.DataFrame, root, where):
+    "A DatasetError naming the first missing frame unless the frames are every frame of the dataset at `root`."
+    have = np.sort(read_frames(root, ["index"])["index"].astype(np.int64))
+    got = np.sort(frames["index"].to_numpy(np.int64))
+    if np.array_equal(have, got): return
+    miss, extra = np.setdiff1d(have, got), np.setdiff1d(got, have)
+    first = f"first missing frame index {int(miss[0])}" if len(miss) else f"frame index {int(extra[0])} is not in the dataset"
+    raise DatasetError(f"{where}: covers {len(got)} of the {len(have)} frames of {root} ({first}); lerobot samples every frame: "
+                       "re-run advguide construct on this dataset")
+
+def read_exposure(path,  # the weights file (its `<stem>.exposure.json` is read)
+                  frames: pd.DataFrame,  # its frames (`read_weights`)
+                  meta: dict,  # its metadata
+                  ) -> dict:
+    "The exposure statistics of the weights file at `path`; a DatasetError when the JSON was written for other frames."
+    p = exposure_path(path)
+    if not p.is_file(): raise DatasetError(f"{p}: no such file; re-run advguide construct (it writes it beside {Path(path).name})")
+    ex = json.loads(p.read_text())
+    if (ex.get("frames_fingerprint"), ex.get("dataset_fingerprint")) != (frames_fingerprint(frames), meta.get("dataset_fingerprint")):
+        raise DatasetError(f"{p}: not the statistics of {path} (written for {ex.get('weights_file')!r}, other frames or data); "
+                           "re-run advguide construct, which writes both")
+    return ex
 
 # %% ../nbs/14_lerobot.ipynb #d50e850a
 CLI_FIXES = ("train with --policy.chunk_size=C (and --policy.n_action_steps at most C), or accept that each frame takes the "
@@ -234,12 +278,11 @@ def record(self: AdvantageWeighter, w: torch.Tensor, source: torch.Tensor) -> di
 # %% ../nbs/14_lerobot.ipynb #a58c5b0d
 def dist_world() -> int:
     "The torch.distributed world size (1 when not initialised)."
-    import torch.distributed as dist
     return dist.get_world_size() if dist.is_available() and dist.is_initialized() else 1
 
-def all_gather_1d(x: torch.Tensor) -> torch.Tensor:
+def all_gather_1d(x: torch.Tensor,  # this process's 1-D tensor (any length)
+                  ) -> torch.Tensor:
     "Every process's 1-D tensor `x`, concatenated in rank order (lengths may differ)."
-    import torch.distributed as dist
     n = torch.tensor([x.numel()], device=x.device)
     ns = [torch.zeros_like(n) for _ in range(dist.get_world_size())]
     dist.all_gather(ns, n)
@@ -266,9 +309,23 @@ def stock_update_policy():
     if lt.update_policy is not update_policy: _STOCK.setdefault("update_policy", lt.update_policy)
     return _STOCK["update_policy"]
 
+def _weight_sum(w: torch.Tensor,  # this process's batch weights
+                sample_weighter,  # who made them (named in the message)
+                ) -> torch.Tensor:
+    "sum(w) over the global batch (one all-reduce); a ValueError naming the weighter for a negative or non-finite weight."
+    red = torch.stack([w.detach().float().sum(), (w.detach() < 0).sum().float()])
+    if dist_world() > 1: dist.all_reduce(red)                                      # every process sees the same verdict
+    den, neg = red[0], int(red[1])
+    if neg or not torch.isfinite(den):
+        who = type(sample_weighter).__name__
+        if isinstance(sample_weighter, AdvantageWeighter): who += f" ({sample_weighter.where})"
+        why = f"{neg} negative weights" if neg else f"weights whose sum is not finite ({float(den)})"
+        raise ValueError(f"sample weighter {who}: the global batch has {why}; Eq. 5 needs finite weights >= 0: "
+                         "fix the weighter (an advguide weights file: re-run advguide construct)")
+    return den
+
 def _skip_step(train_metrics, optimizer, lr_scheduler, sample_weighter, start):
     "No update: the global batch's weights sum to 0."
-    import time
     optimizer.zero_grad()
     if lr_scheduler is not None: lr_scheduler.step()
     if isinstance(sample_weighter, AdvantageWeighter): sample_weighter.skipped += 1
@@ -279,16 +336,15 @@ def _skip_step(train_metrics, optimizer, lr_scheduler, sample_weighter, start):
 
 # %% ../nbs/14_lerobot.ipynb #daf8f809
 def update_policy(train_metrics,  # lerobot's MetricsTracker
-                  policy, batch, optimizer,
+                  policy,  # the (accelerate-prepared) policy: `forward(batch, reduction="none")` gives per-sample losses
+                  batch: dict,  # this process's batch (with lerobot's frame `index`)
+                  optimizer,  # the torch optimizer
                   grad_clip_norm: float,  # <= 0: no clipping (the norm is still logged)
                   accelerator,  # accelerate.Accelerator
-                  lr_scheduler=None, lock=None,
+                  lr_scheduler=None,  # stepped after every update, a skipped one too
+                  lock=None,  # lerobot's optimizer-step lock (None: none)
                   sample_weighter=None):  # any lerobot SampleWeighter; AdvantageWeighter's Filter uses the global batch
     "lerobot's `update_policy` with Eq. 5 over the global batch: sum(w l) / sum(w) across all processes."
-    import time
-    import torch.distributed as dist
-    from contextlib import nullcontext
-    from lerobot.utils.utils import has_method
     if sample_weighter is None:
         return stock_update_policy()(train_metrics, policy, batch, optimizer, grad_clip_norm, accelerator=accelerator,
                                      lr_scheduler=lr_scheduler, lock=lock)
@@ -297,12 +353,11 @@ def update_policy(train_metrics,  # lerobot's MetricsTracker
     if torch.cuda.is_available(): torch.cuda.reset_peak_memory_stats()
     get = getattr(sample_weighter, "global_batch_weights", sample_weighter.compute_batch_weights)
     w, stats = get(batch)
-    den = w.detach().float().sum()
-    if dist_world() > 1: dist.all_reduce(den)
+    den = _weight_sum(w, sample_weighter)                                          # NaN / negative: an error, not a skip
     if not den > 0: return _skip_step(train_metrics, optimizer, lr_scheduler, sample_weighter, start)
     with accelerator.autocast():
         per_sample_loss, output_dict = policy.forward(batch, reduction="none")
-        loss = dist_weighted_loss(per_sample_loss, w.to(per_sample_loss.device, torch.float32))
+        loss = dist_weighted_loss(per_sample_loss, w.to(per_sample_loss.device, torch.float32), den=den)
         output_dict = {**(output_dict or {}), **{f"sample_weight_{k}": v for k, v in stats.items()}}
     accelerator.backward(loss)
     if grad_clip_norm > 0: grad_norm = accelerator.clip_grad_norm_(policy.parameters(), grad_clip_norm)
@@ -324,17 +379,25 @@ def update_policy(train_metrics,  # lerobot's MetricsTracker
 LEROBOT_MAKE_SAMPLE_WEIGHTER = lerobot_sw.make_sample_weighter  # lerobot's own factory (rabc, uniform)
 EXTRA_PARAMS = ("condition", "beta", "clip", "q", "mapping")  # --sample_weighting.extra_params keys of type advguide
 
-def dataset_folder(root, repo_id) -> Path:
-    "The training dataset's local folder: `--dataset.root`, else lerobot's `$HF_LEROBOT_HOME/<repo_id>`."
+def dataset_folder(root,  # `--dataset.root` (None: where lerobot keeps `repo_id`)
+                   repo_id,  # `--dataset.repo_id`
+                   ) -> Path:
+    "The training dataset's folder: `--dataset.root`, else lerobot's own ($HF_LEROBOT_HOME/<repo_id> or its Hub cache)."
     if root is not None: return Path(root)
-    from lerobot.utils.constants import HF_LEROBOT_HOME
-    p = Path(HF_LEROBOT_HOME) / repo_id if repo_id else None
-    if p is None or not (p / "meta" / "info.json").is_file():
-        raise ValueError(f"--sample_weighting.type=advguide checks the weights file against the dataset's files, and {repo_id!r} "
-                         "has no local folder: pass --dataset.root=FOLDER (the dataset advguide construct read)")
-    return p
+    from lerobot.datasets.lerobot_dataset import LeRobotDatasetMetadata
+    why = "no --dataset.repo_id"
+    if repo_id:
+        try: return Path(LeRobotDatasetMetadata(repo_id).root)                      # lerobot's resolution, as train() does
+        except Exception as e: why = f"{type(e).__name__}: {str(e)[:200]}"
+    raise ValueError(f"--sample_weighting.type=advguide checks the weights file against the dataset's files, and {repo_id!r} "
+                     f"has no local folder ({why}): pass --dataset.root=FOLDER (the dataset advguide construct read)")
 
-def make_sample_weighter(config, policy, device, dataset_root=None, dataset_repo_id=None):
+def make_sample_weighter(config,  # lerobot's SampleWeightingConfig (`--sample_weighting.*`; None: no weighting)
+                         policy,  # the policy (its config.chunk_size is checked against the file's C)
+                         device,  # where the weights are made
+                         dataset_root=None,  # `--dataset.root`
+                         dataset_repo_id=None,  # `--dataset.repo_id` (its local folder when no root is given)
+                         ):
     "lerobot's `make_sample_weighter` plus type 'advguide': an `AdvantageWeighter` over `config.progress_path`."
     if config is None or config.type != "advguide":
         return LEROBOT_MAKE_SAMPLE_WEIGHTER(config, policy, device, dataset_root=dataset_root, dataset_repo_id=dataset_repo_id)

@@ -71,10 +71,44 @@ def test_weighter_refuses_missing_index_chunk_mismatch_and_stale_files(example_w
         with pytest.raises(DatasetError, match="another version of the data"):
             factory(cfg(mapping="containing_chunk"), pol, "cpu", dataset_root=str(stale))
         with pytest.raises(ValueError, match="unknown keys"): factory(cfg(betta=1.0), pol, "cpu", dataset_root=str(root))
-        other = write_weights(tmp_path / "other.parquet", frames.iloc[:100], root, META)          # foreign / partial file
-        ow = factory(SampleWeightingConfig(type="advguide", progress_path=str(other), extra_params={"mapping": "containing_chunk"}),
-                     pol, "cpu", dataset_root=str(root))
-        with pytest.raises(DatasetError, match="frame index 500"): ow.compute_batch_weights({"index": torch.tensor([500])})
+        other = write_weights(tmp_path / "other.parquet", frames.iloc[:100], root, META)          # a partial file: refused at startup
+        with pytest.raises(DatasetError, match=r"covers 100 of the \d+ frames .*first missing frame index 100.*re-run advguide construct"):
+            factory(SampleWeightingConfig(type="advguide", progress_path=str(other), extra_params={"mapping": "containing_chunk"}),
+                    pol, "cpu", dataset_root=str(root))
+    ow = AdvantageWeighter(frames.iloc[:100], META | {"chunk_len": 30}, chunk_size=30)       # no dataset to check: at batch time
+    with pytest.raises(DatasetError, match="frame index 500"): ow.compute_batch_weights({"index": torch.tensor([500])})
+
+def test_exposure_json_must_belong_to_its_weights_file(example_weights, tmp_path):
+    "The parquet and its exposure JSON are two writes: the JSON names the frames it summarises, and a foreign one is refused."
+    from advguide.lerobot import read_exposure
+    root, table, frames, path = example_weights
+    a = write_weights(tmp_path / "a.parquet", frames, root, META)
+    b = write_weights(tmp_path / "b.parquet", frames.assign(z=-frames.z), root, META)
+    fa, ma = read_weights(a, root)
+    assert read_exposure(a, fa, ma)["conditions"]["weight"]["ess_frac"] > 0
+    shutil.copy(tmp_path / "b.exposure.json", tmp_path / "a.exposure.json")                   # b's statistics beside a
+    with pytest.raises(DatasetError, match=r"a\.exposure\.json.*not the statistics of .*a\.parquet.*re-run advguide construct"):
+        read_exposure(a, fa, ma)
+    (tmp_path / "b.exposure.json").unlink()
+    with pytest.raises(DatasetError, match=r"b\.exposure\.json: no such file"): read_exposure(b, *read_weights(b, root))
+
+def test_dataset_folder_is_where_lerobot_keeps_a_hub_dataset(example_weights, tmp_path, monkeypatch):
+    "Without --dataset.root the weights are checked against the folder lerobot reads: $HF_LEROBOT_HOME/<repo_id> or its Hub cache."
+    import lerobot.datasets.dataset_metadata as dm
+    from advguide.lerobot import dataset_folder
+    root = example_weights[0]
+    home = tmp_path / "lerobot_home"
+    monkeypatch.setattr(dm, "HF_LEROBOT_HOME", home)                                          # HF_LEROBOT_HOME=tmp, as lerobot reads it
+    monkeypatch.setattr(dm, "HF_LEROBOT_HUB_CACHE", home / "hub")
+    snap = home / "hub" / "datasets--me--synth" / "snapshots" / "abc123"                      # what snapshot_download left there
+    shutil.copytree(root, snap)
+    monkeypatch.setattr(dm, "get_safe_version", lambda repo_id, version, **k: version)        # offline: no Hub lookups
+    monkeypatch.setattr(dm, "snapshot_download", lambda repo_id, cache_dir=None, **k: str(cache_dir / "datasets--me--synth" / "snapshots" / "abc123"))
+    assert dataset_folder(None, "me/synth") == snap
+    read_weights(example_weights[3], dataset_folder(None, "me/synth"))                        # the same data: accepted
+    shutil.copytree(root, home / "me" / "local")
+    assert dataset_folder(None, "me/local") == home / "me" / "local"
+    assert dataset_folder(str(root), "me/synth") == root
 
 def test_zero_weights_on_half_the_batch_is_training_on_the_other_half(tmp_path):
     "A real tiny SmolVLA, one step of our update_policy: DAgger with the second half robot-executed == SFT on the first half."
@@ -136,16 +170,28 @@ def _frames():
     return pd.DataFrame({"index": np.arange(8), "episode_index": 0, "frame_index": np.arange(8), "row": np.arange(8) // 4,
                          "source": ["rollout"] * 4 + ["demo"] * 4, "human": np.arange(8) >= 4, "u": Z, "z": Z})
 
-def _step(update, condition, rows, ddp: bool):
+def _step(update, condition, rows, ddp: bool, weighter=None):
     from lerobot.utils.logging_utils import AverageMeter, MetricsTracker
     from advguide.lerobot import AdvantageWeighter
     model = _Toy()
     pol = torch.nn.parallel.DistributedDataParallel(model) if ddp else model
     opt = torch.optim.SGD(model.parameters(), lr=1.0)
     meters = MetricsTracker(4, 8, 1, {k: AverageMeter(k, ":.3f") for k in ("loss", "grad_norm", "lr", "update_s")})
-    w = AdvantageWeighter(_frames(), {"chunk_len": 30}, condition=condition, beta=0.5)
+    w = weighter or AdvantageWeighter(_frames(), {"chunk_len": 30}, condition=condition, beta=0.5)
     update(meters, pol, {"x": GX[rows], "y": GY[rows], "index": torch.as_tensor(rows)}, opt, 0.0, _Accel(), sample_weighter=w)
     return torch.cat([p.detach().flatten() for p in model.parameters()])
+
+class _GivenWeights:
+    "A lerobot-style SampleWeighter that hands back fixed weights."
+    def __init__(self, w): self.w = torch.tensor(w)
+    def compute_batch_weights(self, batch): return self.w, {}
+    def get_stats(self): return {}
+
+@pytest.mark.parametrize("w", [[float("nan"), 1.0, 1.0, 1.0], [float("inf"), 0.0, 0.0, 0.0], [1.0, -1.0, 1.0, 1.0]])
+def test_nan_inf_or_negative_weights_stop_training_instead_of_skipping(w):
+    from advguide.lerobot import update_policy
+    with pytest.raises(ValueError, match=r"sample weighter _GivenWeights: .*(not finite|negative)"):
+        _step(update_policy, "weight", np.arange(4), ddp=False, weighter=_GivenWeights(w))
 
 def _dist_worker(rank, world, port, out):
     import os
@@ -155,12 +201,19 @@ def _dist_worker(rank, world, port, out):
     dist.init_process_group("gloo", init_method=f"tcp://127.0.0.1:{port}", rank=rank, world_size=world)
     rows = np.arange(rank * 4, rank * 4 + 4)
     res = {f"{name}_{c}": _step(f, c, rows, ddp=True) for c in ("weight", "filter") for name, f in (("ours", update_policy), ("stock", stock))}
+    from unittest import mock
+    with mock.patch.object(dist, "all_reduce", wraps=dist.all_reduce) as reduce:     # one all-reduce of sum(w) per step
+        _step(update_policy, "weight", rows, ddp=True)
+    res["all_reduce_calls"] = reduce.call_count
     if rank == 0: torch.save(res, out)
     dist.barrier()
     dist.destroy_process_group()
     os._exit(0)                                   # skip finalization: gloo's threads can abort an exiting process
 
 def test_two_process_step_is_the_global_batch_step(tmp_path):
+    """Two CPU processes (torch.multiprocessing, gloo) each step a plain-DDP toy model on half the batch: our step equals one
+    process on the global batch, lerobot's does not, and sum(w) is all-reduced once. Not `accelerate launch --cpu`: the step
+    gets a stand-in accelerator (`_Accel`, the calls update_policy makes) because accelerate's own needs its launcher."""
     import socket
     import torch.multiprocessing as mp
     from advguide.lerobot import update_policy
@@ -170,6 +223,7 @@ def test_two_process_step_is_the_global_batch_step(tmp_path):
     out = tmp_path / "params.pt"
     mp.spawn(_dist_worker, args=(2, port, str(out)), nprocs=2, join=True)
     got = torch.load(out)
+    assert got["all_reduce_calls"] == 1
     for c in ("weight", "filter"):
         ref = _step(update_policy, c, np.arange(8), ddp=False)                          # one process, the global batch
         torch.testing.assert_close(got[f"ours_{c}"], ref, rtol=1e-5, atol=1e-6)
@@ -208,8 +262,11 @@ def test_advguide_train_runs_lerobot_loop_and_checkpoint_reloads(example_weights
             "--steps=2", "--batch_size=4", "--num_workers=0", "--save_freq=2", "--log_freq=1", "--policy.device=cpu",
             "--wandb.enable=false", "--policy.push_to_hub=false", "--seed=0", "--sample_weighting.type=advguide",
             f"--sample_weighting.progress_path={weights}", f"--sample_weighting.extra_params={extra}"]
-    with mock.patch.object(sys, "argv", argv), mock.patch.object(lt, "make_pre_post_processors", with_tokenizer), tiny_pi05_patch():
+    import advguide.lerobot as al
+    with mock.patch.object(sys, "argv", argv), mock.patch.object(lt, "make_pre_post_processors", with_tokenizer), tiny_pi05_patch(), \
+         mock.patch.object(al, "update_policy", wraps=al.update_policy) as ours:           # what advguide_patches puts in lt
         main()
+        assert ours.call_count == 2 and all(c.kwargs["sample_weighter"] is not None for c in ours.call_args_list)  # our step, twice
         ckpt = out / "checkpoints" / "000002" / "pretrained_model"
         back = load_policy(ckpt)                                                          # lerobot's from_pretrained
     assert back.config.type == kind
