@@ -244,9 +244,10 @@ def made_seconds(paths) -> float:
 @contextmanager
 def stage_timer(rows: list, task: str, stage: str,
                 made=None,  # the stage's cached results: paths, or a folder of them; None: it caches nothing
-                log=print):
+                log=print,
+                of: int | None = None):  # the number of stages: the log line counts them ("stage 2/5: critics")
     "Log `stage` and append its (task, stage, made_s, run_s) row to `rows` when the `with` block ends."
-    log(f"[{task}] {stage}")
+    log(f"[{task}] stage {len(rows) + 1}/{of}: {stage}" if of else f"[{task}] {stage}")
     t0 = time.time()
     yield
     run = time.time() - t0

@@ -346,7 +346,7 @@ def _values(outs: dict) -> pd.DataFrame:
 def run_task(task: str, cfg: StudyConfig, work_dir, log=print) -> dict:
     "Every stage of one task (cached under `work_dir/task`); returns its output frames."
     w, times = Path(work_dir) / task, []
-    timer = lambda stage, made=None: stage_timer(times, task, stage, made, log)
+    timer = lambda stage, made=None: stage_timer(times, task, stage, made, log, of=5)       # data, critics, diagnostics, actors, trials
     with timer("data"):
         roots, sft = stage_data(task, cfg, w, log)
     times[-1]["made_s"] = made_seconds(roots + [stage_path(w, cfg, "sft", ".pt", roots)])       # as made, not as cached

@@ -175,7 +175,7 @@ def test_tasks_run_in_parallel_processes(study):
     d, res, _ = study
     logs = []
     both = run_study(tiny_study(tasks=("transfer", "insertion"), workers=2), d / "out2", d / "work", log=logs.append)
-    assert {"[transfer] trials", "[insertion] trials"} <= set(logs)                 # log lines come back from the workers
+    assert {"[transfer] stage 5/5: trials", "[insertion] stage 5/5: trials"} <= set(logs)   # log lines come back from the workers
     assert set(both["trials"].task) == {"transfer", "insertion"} and set(both["rq1"].task) == {"transfer", "insertion"}
     assert not [m for m in logs if m.strip().startswith("made") and "/transfer/" in m]  # the cached task is reused
     tm = both["timings"]
