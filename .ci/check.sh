@@ -16,6 +16,8 @@ echo "== notebooks are clean (nbdev_clean)"
 before=$(snap nbs); nbdev_clean; after=$(snap nbs)
 if [ "$before" != "$after" ]; then diff <(echo "$before") <(echo "$after") || true
   echo "FAIL: notebooks were not clean (run nbdev_clean and commit)"; exit 1; fi
+echo "== notebooks' outputs were made from their current code (nbs/outputs.json; make outputs regenerates them)"
+python .ci/outputs.py --check
 echo "== ruff: unused/undefined names, statements joined by semicolons, lines over 150 (pyproject.toml)"
 ruff check advguide tests benchmarks .ci nbs
 echo "== nbdev_test (slow cells skipped)"

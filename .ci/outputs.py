@@ -15,6 +15,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 NBS = ROOT / "nbs"
 RECORD = NBS / "outputs.json"
+DISPLAY = "import pandas as _pd\n_pd.set_option('display.width', 120)\n_pd.set_option('display.max_columns', 30)"
 SKIP_FLAGS = {"slow"}                                              # settings.ini tst_flags: cells nbdev_test skips
 DIRECTIVE = re.compile(r"^\s*#\s*\|\s*(\S+)\s*(.*)$")
 TMP = re.compile(r"/tmp/[A-Za-z0-9_.-]+")
@@ -73,7 +74,9 @@ def execute(path: Path) -> str:
     nb = read_nb(path)
     cwd = os.getcwd()
     os.chdir(path.parent)
-    try: CaptureShell(path).run_all(nb, exc_stop=True, preproc=lambda c: c.cell_type != "code" or skipped(c.source))
+    shell = CaptureShell(path)
+    shell.run(DISPLAY)                                            # tables' plain text (the README's) shows every column
+    try: shell.run_all(nb, exc_stop=True, preproc=lambda c: c.cell_type != "code" or skipped(c.source))
     finally: os.chdir(cwd)
     for c in nb.cells:
         if c.cell_type == "code": _scrub_outputs(c)
