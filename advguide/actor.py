@@ -225,12 +225,17 @@ def sample(self: Actor,
            k: int = 1,  # action chunks per observation
            generator: torch.Generator | None = None,  # source of the initial noise (CPU)
            steps: int | None = None,  # Euler steps; default cfg.sample_steps
+           noise: torch.Tensor | None = None,  # (B·k, C, A) initial noise, observation-major; default: from generator
            ) -> torch.Tensor:
     "k action chunks per observation (B, k, C, A), by Euler integration of the velocity field from t = 1 to 0."
     net, steps = self.ema if self.ema is not None else self.net, steps or self.cfg.sample_steps
     o = ((obs - self.obs_mu) / self.obs_sd).repeat_interleave(k, 0)
-    x = torch.randn((len(o), self.chunk, self.act_dim), generator=generator,
-                    device=generator.device if generator is not None else o.device).to(o.device)
+    if noise is not None and tuple(noise.shape) != (len(o), self.chunk, self.act_dim):
+        raise ValueError(f"noise: expected shape {(len(o), self.chunk, self.act_dim)} (B·k, chunk, action dim), "
+                         f"got {tuple(noise.shape)}")
+    x = noise.to(o.device) if noise is not None else torch.randn(
+        (len(o), self.chunk, self.act_dim), generator=generator,
+        device=generator.device if generator is not None else o.device).to(o.device)
     for i in range(steps):
         x = x - net(o, x, torch.full((len(o),), 1 - i / steps, device=o.device)) / steps
     return (x * self.act_sd + self.act_mu).reshape(len(obs), k, self.chunk, self.act_dim)
@@ -628,3 +633,21 @@ def load_actor(path: Path) -> Actor:
     actor = Actor(ActorConfig(**s["cfg"]), dummy)
     actor.load_state_dict(s["state"])
     return actor
+
+# %% ../nbs/09_actor.ipynb #15f13467
+@patch
+def act_batch(self: ActorPolicy,
+              obs: list,  # observations (dicts as for `__call__`)
+              policies: list | None = None,  # per-observation copies of this policy whose generators draw the noise
+             ) -> list:
+    "`__call__` for many observations in one batched forward: one (C, A) chunk per observation."
+    policies = policies or [self] * len(obs)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)                     # the trials' worker processes use one core each
+    try:
+        img = self.encoder.encode(np.stack([o["images"][self.camera] for o in obs]))
+        x = np.stack([np.concatenate([img[i], *(o[k] for k in self.state_keys)]) for i, o in enumerate(obs)])
+        noise = torch.cat([torch.randn((self.k, self.actor.chunk, self.actor.act_dim), generator=p.gen) for p in policies])
+        out = self.actor.sample(torch.as_tensor(x, dtype=torch.float32), self.k, noise=noise).mean(1).double().numpy()
+        return list(out)
+    finally: torch.set_num_threads(threads)

@@ -103,7 +103,7 @@ def ee_pose(physics, arm: int) -> tuple[np.ndarray, np.ndarray]:
 
 # %% ../nbs/12_sim.ipynb #f80a6d48
 class _Quiet:
-    "Mixin for gym-aloha's EE tasks: no images in the observation, seeded objects, targets on the grippers at reset."
+    "Mixin for gym-aloha's EE tasks: no images in the observation, seeded objects, grippers' targets, fast reward."
     seed = 0
     def get_observation(self, physics): return {}
     def initialize_episode(self, physics):
@@ -111,14 +111,47 @@ class _Quiet:
         physics.data.qpos[16:] = self.initial_objects(self.seed)
         physics.forward()
         for arm in (0, 1): physics.data.mocap_pos[arm], physics.data.mocap_quat[arm] = ee_pose(physics, arm)
+    def get_reward(self, physics) -> int:
+        "gym-aloha's staged reward, from the contacts' geom ids (its own loop looks each contact's names up)."
+        if "_ids" not in self.__dict__:
+            gid = lambda n: physics.model.name2id(n, "geom")
+            self._ids = {k: {(gid(a), gid(b)) for a, b in v} for k, v in self.CONTACTS.items()}
+        n, c = physics.data.ncon, physics.data.contact
+        on = set(zip(c.geom1[:n].tolist(), c.geom2[:n].tolist()))
+        return self.staged({k: not ids.isdisjoint(on) for k, ids in self._ids.items()})
 
 class _Transfer(_Quiet, TransferCubeEndEffectorTask):
+    CONTACTS = {"left": [("red_box", "vx300s_left/10_left_gripper_finger")],
+                "right": [("red_box", "vx300s_right/10_right_gripper_finger")], "table": [("red_box", "table")]}
     @staticmethod
     def initial_objects(seed): return sample_box_pose(seed)
+    @staticmethod
+    def staged(c: dict) -> int:
+        "gym-aloha's transfer reward from which contacts are on."
+        r = 1 if c["right"] else 0
+        if c["right"] and not c["table"]: r = 2
+        if c["left"]: r = 3
+        if c["left"] and not c["table"]: r = 4
+        return r
+
+_SOCKET = [f"socket-{i}" for i in range(1, 5)]
 
 class _Insertion(_Quiet, InsertionEndEffectorTask):
+    CONTACTS = {"left": [(s, "vx300s_left/10_left_gripper_finger") for s in _SOCKET],
+                "right": [("red_peg", "vx300s_right/10_right_gripper_finger")], "peg_table": [("red_peg", "table")],
+                "socket_table": [(s, "table") for s in _SOCKET], "peg_socket": [("red_peg", s) for s in _SOCKET],
+                "pin": [("red_peg", "pin")]}
     @staticmethod
     def initial_objects(seed): return np.concatenate(sample_insertion_pose(seed))
+    @staticmethod
+    def staged(c: dict) -> int:
+        "gym-aloha's insertion reward from which contacts are on."
+        free = not c["peg_table"] and not c["socket_table"]
+        r = 1 if c["left"] and c["right"] else 0
+        if c["left"] and c["right"] and free: r = 2
+        if c["peg_socket"] and free: r = 3
+        if c["pin"]: r = 4
+        return r
 
 # %% ../nbs/12_sim.ipynb #3ca50c0d
 def _physics(task: str):
@@ -149,6 +182,7 @@ class AlohaEE(gym.Env):
         self._env = control.Environment(self.physics, task_cls(), float("inf"),
                                         control_timestep=DT, n_sub_steps=None, flat_observation=False)
         self.action_space = spaces.Box(-np.inf, np.inf, (ACTION_DIM,), np.float64)
+        self._n_sub = control.compute_n_steps(DT, self.physics.timestep())   # physics steps per control step
         self.n_subtasks, self.t, self.stage, self.seed = len(SUBTASKS[task]), 0, 0, seed
 
 # %% ../nbs/12_sim.ipynb #b5749fa7
@@ -202,11 +236,20 @@ def limit(self: AlohaEE, action: np.ndarray) -> np.ndarray:
     return a
 
 @patch
+def step_quiet(self: AlohaEE, action) -> int:
+    "One control step of `action` (validated, rate-limited) without building the observation; returns the stage."
+    a, task = self.limit(check_action(action)), self._env.task
+    task.before_step(a, self.physics)                                   # what dm_control's Environment.step does ...
+    self.physics.step(self._n_sub)
+    task.after_step(self.physics)
+    self.t += 1
+    self.stage = int(task.get_reward(self.physics))                      # ... less its observation and bookkeeping
+    return self.stage
+
+@patch
 def step(self: AlohaEE, action):
     "One control step of `action` (validated, rate-limited); returns (obs, staged reward, terminated, truncated, info)."
-    ts = self._env.step(self.limit(check_action(action)))
-    self.t += 1
-    self.stage = int(ts.reward)
+    self.step_quiet(action)
     done, timeout = self.stage == self.n_subtasks, self.t >= self.max_steps
     return self.observe(), float(self.stage), done, timeout, {"stage": self.stage}
 
