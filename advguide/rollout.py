@@ -8,13 +8,14 @@ import json
 from pathlib import Path
 import numpy as np
 import pandas as pd
-from .sim import ACTION_DIM, FPS, PRIVILEGED, STATE_DIM, TASK_TEXT   # first: sets MUJOCO_GL for dm_control
+from .sim import ACTION_DIM, FPS, MAX_STEPS, PRIVILEGED, STATE_DIM, TASK_TEXT   # first: sets MUJOCO_GL for dm_control
+import copy
 from .sim import AlohaEE, Progress, check_action, check_task, make_env, object_status
 from .core import requires
 
 # %% auto #0
 __all__ = ['policy_view', 'check_chunk', 'rollout', 'HoldPolicy', 'collect', 'features', 'write_dataset', 'load_sim',
-           'run_trials']
+           'rollout_batch', 'run_trials']
 
 # %% ../nbs/12b_rollout.ipynb #495821d1r
 requires("sim", "dm_control", user=__name__)
@@ -195,6 +196,107 @@ def load_sim(root: str | Path, **kwargs) -> pd.DataFrame:
     "The chunk table of a simulated dataset: one-second chunks, with the final `completed` and `stage` of each chunk."
     return load_chunks(root, chunk_len=FPS, extra={"completed": "last", "stage": "max"}, **kwargs)
 
+# %% ../nbs/12b_rollout.ipynb #40d5395f
+class _Slot:
+    "One episode in a batch: its env, policy and operator copies, bookkeeping and action queue."
+    def __init__(self, env: AlohaEE, policy, operator, seed: int, index: int):
+        self.env, self.seed, self.index, self.t, self.human_frames = env, int(seed), index, 0, 0
+        env.reset(seed=self.seed)
+        self.policy, self.operator = copy.copy(policy), copy.deepcopy(operator) if operator is not None else None
+        if hasattr(self.policy, "reset"): self.policy.reset(self.seed)
+        if self.operator is not None: self.operator.reset(self.seed)
+        self.prog, self.queue, self.images, self.termination = Progress(env.task), [], {}, "timeout"
+
+    def outcome(self, source: str) -> dict:
+        "The episode's outcome, with `rollout`'s keys (no per-frame arrays; `intervention_frac` instead)."
+        p = self.prog
+        return dict(success=p.done, termination=self.termination, failure=p.failure, completed_final=p.completed,
+                    n_subtasks=self.env.n_subtasks, task=self.env.task, seed=self.seed, source=source, n_frames=self.t,
+                    takeovers=self.operator.takeovers if self.operator is not None else 0,
+                    intervention_frac=self.human_frames / self.t)
+
+# %% ../nbs/12b_rollout.ipynb #d5fba702
+def _query(policy, slots: list, obs: list, execute: int | None):
+    "Fill the queues of `slots` from one (batched) policy call on their observations."
+    if hasattr(policy, "act_batch"): chunks = policy.act_batch(obs, [s.policy for s in slots])
+    else: chunks = [s.policy(o) for s, o in zip(slots, obs)]
+    for s, c in zip(slots, chunks): s.queue = list(check_chunk(c)[:execute])
+
+def _before(slot: _Slot, image_every: int, privileged: bool):
+    "Render (if a query will read it), let the operator decide; returns (observation to query or None, expert action)."
+    env, t = slot.env, slot.t
+    if image_every > 0 and t % image_every == 0 and (slot.operator is not None or len(slot.queue) < image_every):
+        slot.images = env.render_cameras()
+    human = False
+    if slot.operator is not None:
+        status = object_status(env.task, env.physics.data.qpos[16:])
+        human = slot.operator.update(t, slot.prog.completed, status)
+    if not human and slot.queue: return None, None
+    obs = env.observe()
+    obs["images"] = slot.images
+    if human:
+        slot.queue = []
+        return None, slot.operator.expert.act(obs)
+    return obs if privileged else policy_view(obs), None
+
+def _after(slot: _Slot, a, human: bool, source: str) -> bool:
+    "Execute action `a` in the slot's env and do the bookkeeping; True when the episode has ended."
+    env = slot.env
+    a = env.limit(check_action(a))                                      # as `rollout` records (and executes) it
+    slot.human_frames += bool(human or source == "demo")
+    slot.t += 1
+    try: stage = env.step_quiet(a)
+    except control.PhysicsError:
+        slot.prog.failure = slot.prog.failure or "unstable"
+        slot.termination = "failure"
+        return True
+    slot.prog.update(stage, env.physics.data.qpos[16:])
+    if slot.prog.done: slot.termination = "success"
+    elif slot.prog.failure: slot.termination = "failure"
+    return slot.termination != "timeout"
+
+# %% ../nbs/12b_rollout.ipynb #d2d47fe7
+def rollout_batch(task: str,  # "transfer" or "insertion"
+                  policy,  # obs -> action chunk (H, 16); optional `reset(seed)`, optional `act_batch(obs, copies)`
+                  seeds,  # initial conditions, one episode each
+                  batch: int = 64,  # episodes stepped in lockstep (envs)
+                  operator: Operator | None = None,  # simulated human who may take over
+                  execute: int | None = None,  # actions executed from each chunk before re-querying (default: all)
+                  image_every: int = 0,  # render the cameras every this many frames (0: never); held in between
+                  max_steps: int | None = None,  # timeout, steps (default `MAX_STEPS[task]`)
+                  privileged: bool | None = None,  # give the policy `objects` and `stage` (default: if it is an Expert)
+                  source: str | None = None,  # data source label; default 'takeover' with an operator, else 'rollout'
+                  cameras: tuple | None = None,  # cameras to render; default the policy's `camera`, else ("top",)
+                 ) -> list[dict]:
+    "Outcomes of one episode per seed (in `seeds`' order), stepped `batch` at a time with one policy call per step."
+    check_task(task)
+    if batch < 1: raise ValueError(f"batch must be >= 1, got {batch}")
+    if execute is not None and execute < 1: raise ValueError(f"execute must be >= 1, got {execute}")
+    privileged = isinstance(policy, Expert) if privileged is None else privileged
+    source = source or ("takeover" if operator is not None else "rollout")
+    if source not in SOURCES: raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+    cameras = cameras or ((policy.camera,) if isinstance(getattr(policy, "camera", None), str) else ("top",))
+    seeds = [int(s) for s in seeds]
+    envs = [make_env(task, seed=s, cameras=cameras) for s in seeds[:batch]]
+    T = max_steps or MAX_STEPS[task]
+    todo, out = iter(enumerate(seeds)), [None] * len(seeds)
+    slots = [_Slot(e, policy, operator, s, i) for e, (i, s) in zip(envs, todo)]
+    while slots:
+        pre = [_before(s, image_every, privileged) for s in slots]
+        ask = [i for i, (o, _) in enumerate(pre) if o is not None]
+        if ask: _query(policy, [slots[i] for i in ask], [pre[i][0] for i in ask], execute)
+        keep = []
+        for s, (_, expert_a) in zip(slots, pre):
+            human = expert_a is not None
+            if not _after(s, expert_a if human else s.queue.pop(0), human, source) and s.t < T:
+                keep.append(s)
+                continue
+            out[s.index] = s.outcome(source)
+            nxt = next(todo, None)
+            if nxt is not None: keep.append(_Slot(s.env, policy, operator, nxt[1], nxt[0]))
+        slots = keep
+    return out
+
 # %% ../nbs/12b_rollout.ipynb #918d0920
 def _schedule(schedule) -> pd.DataFrame:
     "The schedule as a DataFrame with `init_id` (the seed) and optional `day`, `block`."
@@ -209,11 +311,19 @@ def _schedule(schedule) -> pd.DataFrame:
 _FRONT = ("task", "condition", "trial", "day", "block", "init_id", "completed", "n_subtasks", "progress", "success",
           "termination")
 
-def run_trials(policy,  # obs -> action chunk (H, 16); optional `reset(seed)`
+def _record(ep: dict) -> dict:
+    "The outcome columns of a trial record, from a `rollout` episode or a `rollout_batch` outcome."
+    frac = ep["intervention_frac"] if "intervention_frac" in ep else float(ep["intervention"].mean())
+    return {"completed": ep["completed_final"], "n_subtasks": ep["n_subtasks"], "success": ep["success"],
+            "termination": ep["termination"], "failure": ep["failure"], "steps": ep["n_frames"],
+            "intervention_frac": frac}
+
+def run_trials(policy,  # obs -> action chunk (H, 16); optional `reset(seed)`, optional `act_batch`
                task: str,  # "transfer" or "insertion"
                schedule=20,  # seeds: a count n (seeds 0..n-1), a list, or a DataFrame with init_id (+ day, block)
                condition: str = "SFT Init",  # the condition name recorded
                operator: Operator | None = None,  # evaluate with a simulated operator (normally None)
+               batch: int | None = None,  # trials in lockstep (`rollout_batch`); None: one `rollout` after another
                **kw,  # more `rollout` arguments (execute, image_every, max_steps, privileged)
               ) -> pd.DataFrame:
     "Closed-loop trials of `policy` on `task`, one per initial condition: trial records (validate with `load_trials`)."
@@ -222,13 +332,12 @@ def run_trials(policy,  # obs -> action chunk (H, 16); optional `reset(seed)`
                                            "advguide.trials.load_trials(records, conditions=...)")
     sched = _schedule(schedule)
     if not len(sched): raise ValueError("schedule: no initial conditions")
-    env, rows = make_env(task), []
-    for i, r in sched.iterrows():
-        ep = rollout(env, policy, seed=int(r.init_id), operator=operator, **kw)
-        rows.append({"task": task, "condition": condition, "trial": i + 1, **r.to_dict(),
-                     "completed": ep["completed_final"], "n_subtasks": ep["n_subtasks"], "success": ep["success"],
-                     "termination": ep["termination"], "failure": ep["failure"], "steps": ep["n_frames"],
-                     "intervention_frac": float(ep["intervention"].mean())})
+    if batch is None:
+        env = make_env(task)
+        eps = [rollout(env, policy, seed=int(s), operator=operator, **kw) for s in sched.init_id]
+    else: eps = rollout_batch(task, policy, sched.init_id, batch, operator=operator, **kw)
+    rows = [{"task": task, "condition": condition, "trial": i + 1, **r.to_dict(), **_record(ep)}
+            for (i, r), ep in zip(sched.iterrows(), eps)]
     df = pd.DataFrame(rows)
     df["progress"] = df.completed / df.n_subtasks
     front = [c for c in _FRONT if c in df.columns]
