@@ -125,3 +125,65 @@ def test_bad_inputs_name_the_problem():
     with pytest.raises(ValueError, match="unknown task"): run_trials(HoldPolicy(), "push", 1)
     with pytest.raises(ValueError, match="no initial conditions"): run_trials(HoldPolicy(), "transfer", 0)
     with pytest.raises(ValueError, match="privileged"): Expert("transfer").act({"qpos": np.zeros(14), "ee": np.zeros(14)})
+
+
+# --- the batched trial runner (rollout_batch / run_trials(batch=)) ---
+
+def _tiny_actor_policy(task, seed=0):
+    "An untrained small ActorPolicy whose chunks hover around the start pose (normalisers from a hold chunk)."
+    torch = pytest.importorskip("torch")
+    from advguide.actor import Actor, ActorConfig, ActorData, ActorPolicy
+    from advguide.embed import BlobEncoder
+    enc, env = BlobEncoder(8), make_env(task)
+    hold = HoldPolicy(50)(env.observe())
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(64, enc.dim + 28))
+    act = hold[None] + rng.normal(0, 0.03, (64, 50, ACTION_DIM))
+    torch.manual_seed(seed)
+    return ActorPolicy(Actor(ActorConfig(hidden=32, n_layers=1, seed=seed), ActorData(obs, act)), enc)
+
+
+class _Spy:
+    "Wraps a policy and logs the state of every observation it is queried on (shared by its shallow copies)."
+    camera = "top"
+    def __init__(self, policy, log): self.policy, self.log = policy, log
+    def reset(self, seed): self.policy.reset(seed)
+    def __call__(self, obs):
+        self.log.append(obs["qpos"].copy())
+        return self.policy(obs)
+    def act_batch(self, obs, copies):
+        self.log.extend(o["qpos"].copy() for o in obs)
+        return self.policy.act_batch(obs, [self.policy] * len(obs))
+
+
+@pytest.mark.parametrize("task", ["transfer", "insertion"])
+def test_batched_runner_at_batch_1_gives_the_per_trial_records(task):
+    pol, kw = _tiny_actor_policy(task), dict(image_every=5, execute=10, max_steps=120)   # renders it can skip
+    a_log, b_log = [], []
+    a = run_trials(_Spy(pol, a_log), task, [100, 101], **kw)
+    b = run_trials(_Spy(pol, b_log), task, [100, 101], batch=1, **kw)
+    pd.testing.assert_frame_equal(a, b)                                  # bit-identical columns
+    assert len(a_log) == len(b_log) == 2 * 12
+    np.testing.assert_array_equal(np.array(a_log), np.array(b_log))     # the same states at every query
+    assert np.abs(np.diff(np.array(a_log)[:12], axis=0)).max() > 1e-3   # ... of arms that moved
+
+
+def test_batched_runner_matches_the_loop_with_an_operator_and_at_full_batch():
+    op, seeds = Operator("transfer", patience=1.0), [3, 4, 5]
+    loop = run_trials(HoldPolicy(), "transfer", seeds, operator=op, max_steps=300)
+    assert loop.progress.mean() > 0.2 and (loop.intervention_frac > 0).all()   # non-trivial: the operator works
+    for batch in (2, 64):    # no batched forward: identical at any batch, slots refilled as episodes end
+        pd.testing.assert_frame_equal(run_trials(HoldPolicy(), "transfer", seeds, operator=op, max_steps=300,
+                                                 batch=batch), loop)
+
+
+def test_batched_actor_outcome_rates_agree_with_the_loop():
+    pol, op, seeds = _tiny_actor_policy("insertion"), Operator("insertion", patience=1.0), range(200, 206)
+    kw = dict(operator=op, image_every=10, execute=10, max_steps=250)
+    loop = run_trials(pol, "insertion", seeds, **kw)
+    full = run_trials(pol, "insertion", seeds, batch=64, **kw)
+    assert loop.completed.sum() > 0                                      # the operator makes progress
+    for col in ("progress", "success"):
+        d = full[col].astype(float) - loop[col].astype(float)           # paired by seed
+        half = 1.96 * max(d.std(ddof=1), 1e-12) / np.sqrt(len(d))
+        assert abs(d.mean()) <= half or d.abs().max() == 0, (col, d.tolist())
