@@ -4,6 +4,7 @@
 
 # %% ../nbs/12_sim.ipynb #e0415af5
 from __future__ import annotations
+import math
 import os
 import numpy as np
 from .core import requires
@@ -74,13 +75,13 @@ def qrot(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 # %% ../nbs/12_sim.ipynb #d4c1f0c7
 def qangle(a: np.ndarray, b: np.ndarray) -> float:
     "Angle (rad) of the rotation between two unit quaternions."
-    return float(2 * np.arccos(np.clip(abs(np.dot(a, b)), 0, 1)))
+    return float(2 * np.arccos(min(max(abs(np.dot(a, b)), 0.0), 1.0)))         # = np.clip, without its overhead
 
 def qtoward(a: np.ndarray, b: np.ndarray, max_angle: float) -> np.ndarray:
     "Unit quaternion `a` turned toward `b` by at most `max_angle` (rad), along the shortest arc (slerp)."
     if np.dot(a, b) < 0: b = -b
     ang = qangle(a, b)
-    if ang <= max_angle or ang < 1e-9: return b / np.linalg.norm(b)
+    if ang <= max_angle or ang < 1e-9: return b / math.sqrt(b.dot(b))          # = b / np.linalg.norm(b)
     f, th = max_angle / ang, ang / 2
     out = (np.sin((1 - f) * th) * a + np.sin(f * th) * b) / np.sin(th)
     return out / np.linalg.norm(out)
@@ -214,24 +215,25 @@ def check_action(action) -> np.ndarray:
     if not np.isfinite(a).all():
         raise ValueError(f"action: non-finite value at index {int(np.flatnonzero(~np.isfinite(a))[0])}")
     a = a.copy()
-    for o, side in ((0, "left"), (8, "right")):
-        n = np.linalg.norm(a[o + 3:o + 7])
+    for o, side in ((0, "left"), (8, "right")):      # the same arithmetic as np.linalg.norm and np.clip, called cheaply
+        q = a[o + 3:o + 7]
+        n = math.sqrt(q.dot(q))
         if n < 1e-6: raise ValueError(f"action: zero quaternion for the {side} arm (indices {o + 3}-{o + 6})")
-        a[o + 3:o + 7] /= n
-        a[o:o + 3] = np.clip(a[o:o + 3], WORKSPACE[:, 0], WORKSPACE[:, 1])
-        a[o + 7] = np.clip(a[o + 7], 0, 1)
+        q /= n
+        a[o:o + 3] = np.minimum(np.maximum(a[o:o + 3], WORKSPACE[:, 0]), WORKSPACE[:, 1])
+        a[o + 7] = min(max(a[o + 7], 0.0), 1.0)
     return a
 
 # %% ../nbs/12_sim.ipynb #9188f76b
 @patch
 def limit(self: AlohaEE, action: np.ndarray) -> np.ndarray:
     "`action` with each gripper target moved at most MAX_SPEED / MAX_TURN per step (a real arm's rate limit)."
-    a, d = np.array(action, dtype=np.float64), self.physics.data
+    a, d, cap = np.array(action, dtype=np.float64), self.physics.data, MAX_SPEED * DT
     for arm, o in ((0, 0), (1, 8)):
-        step = a[o:o + 3] - d.mocap_pos[arm]
-        n = np.linalg.norm(step)
-        cap = MAX_SPEED * DT
-        if n > cap: a[o:o + 3] = d.mocap_pos[arm] + step * cap / n
+        pos = d.mocap_pos[arm]
+        step = a[o:o + 3] - pos
+        n = math.sqrt(step.dot(step))                                    # = np.linalg.norm(step)
+        if n > cap: a[o:o + 3] = pos + step * cap / n
         a[o + 3:o + 7] = qtoward(np.array(d.mocap_quat[arm]), a[o + 3:o + 7], MAX_TURN * DT)
     return a
 
@@ -305,12 +307,10 @@ HOME = {"transfer": np.array([[-0.05, 0.25], [0.35, 0.65]]),
 
 def object_status(task: str, objects: np.ndarray) -> str:
     "'lost' (off the table or out of reach), 'displaced' (on the table outside `HOME`) or 'ok'; the worst object's."
-    worst = "ok"
-    for pos in np.asarray(objects, float).reshape(-1, 7)[:, :3]:
-        if np.any(pos < LOST[:, 0]) or np.any(pos > LOST[:, 1]): return "lost"
-        low = pos[2] < 0.04
-        if low and (np.any(pos[:2] < HOME[task][:, 0]) or np.any(pos[:2] > HOME[task][:, 1])): worst = "displaced"
-    return worst
+    pos = np.asarray(objects, float).reshape(-1, 7)[:, :3]
+    if ((pos < LOST[:, 0]) | (pos > LOST[:, 1])).any(): return "lost"
+    out = ((pos[:, :2] < HOME[task][:, 0]) | (pos[:, :2] > HOME[task][:, 1])).any(1) & (pos[:, 2] < 0.04)
+    return "displaced" if out.any() else "ok"
 
 # %% ../nbs/12_sim.ipynb #8a144521
 class Progress:
