@@ -50,8 +50,8 @@ def timed(profile: bool, f):
 def rates(tr) -> str:
     "Success and mean progress with their normal-approximation 95 % half-widths."
     n, p, g = len(tr), tr.success.mean(), tr.progress.mean()
-    return (f"success {p:.2f}±{1.96 * np.sqrt(p * (1 - p) / n):.2f}, progress {g:.3f}±{1.96 * tr.progress.std() / np.sqrt(n):.3f}, "
-            f"timeouts {(tr.termination == 'timeout').mean():.0%}")
+    return (f"success {p:.2f}±{1.96 * np.sqrt(p * (1 - p) / n):.2f}, "
+            f"progress {g:.3f}±{1.96 * tr.progress.std() / np.sqrt(n):.3f}, timeouts {(tr.termination == 'timeout').mean():.0%}")
 
 
 if __name__ == "__main__":
@@ -76,6 +76,7 @@ if __name__ == "__main__":
         n = len(sched)
         print(f"{task}: per-trial loop {n / t_loop:.2f} episodes/s ({t_loop:.1f} s; {rates(loop)})")
         print(f"{task}: batched        {n / t_bat:.2f} episodes/s ({t_bat:.1f} s; {rates(bat)})")
-        same = (loop[["completed", "success", "termination", "steps"]].to_numpy() == bat[["completed", "success", "termination", "steps"]].to_numpy()).all(1).mean()
+        cols = ["completed", "success", "termination", "steps"]
+        same = (loop[cols].to_numpy() == bat[cols].to_numpy()).all(1).mean()
         print(f"{task}: ratio {t_loop / t_bat:.2f}x; {same:.0%} of trials with the same outcome and length")
         if args.profile: print(f"--- per-trial loop\n{p_loop}--- batched\n{p_bat}")
