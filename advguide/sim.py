@@ -4,6 +4,7 @@
 
 # %% ../nbs/12_sim.ipynb #e0415af5
 from __future__ import annotations
+import atexit
 import math
 import os
 import numpy as np
@@ -22,6 +23,7 @@ requires("sim", "gymnasium", "dm_control", "gym_aloha", user=__name__)
 # %% ../nbs/12_sim.ipynb #e0415af5h
 import gymnasium as gym
 from gymnasium import spaces
+import mujoco as mj  # the MuJoCo bindings (`mujoco` here is dm_control's wrapper)
 from dm_control import mujoco
 from dm_control.rl import control
 from gym_aloha.constants import ASSETS_DIR, DT
@@ -256,17 +258,25 @@ def step(self: AlohaEE, action):
     return self.observe(), float(self.stage), done, timeout, {"stage": self.stage}
 
 # %% ../nbs/12_sim.ipynb #ee8eedf5
+_RENDERERS = {}  # (task, height, width) -> the mujoco.Renderer of this process
+
+def _renderer(task: str, model, h: int, w: int) -> mj.Renderer:
+    "The shared renderer of `task` at (h, w), made on first use with `model` (any env's: they are the same)."
+    if (task, h, w) not in _RENDERERS:
+        first = not _RENDERERS
+        _RENDERERS[task, h, w] = mj.Renderer(model.ptr, h, w)
+        if first: atexit.register(lambda: [r.close() for r in _RENDERERS.values()])  # runs before EGL's own atexit
+    return _RENDERERS[task, h, w]
+
 @patch
 def render_cameras(self: AlohaEE, cameras=None, image_size=None) -> dict:
     "Images (h, w, 3 uint8) of `cameras` (default the env's), rendered now at `image_size` (default the env's)."
-    from dm_control.mujoco import Camera
     h, w = image_size or self.image_size
-    cams = self.__dict__.setdefault("_cams", {})                        # one scene per camera and size, reused
-    def cam(c):
-        key = (id(self.physics), c, h, w)
-        if key not in cams: cams[key] = Camera(self.physics, h, w, camera_id=c)
-        return cams[key]
-    return {c: cam(c).render().copy() for c in (cameras or self.cameras)}    # render() reuses its buffer
+    r, out = _renderer(self.task, self.physics.model, h, w), {}
+    for c in (cameras or self.cameras):
+        r.update_scene(self.physics.data.ptr, camera=c)
+        out[c] = r.render()                                             # a new array each call
+    return out
 
 # %% ../nbs/12_sim.ipynb #5b7f8533
 def make_env(task: str = "transfer",  # "transfer" or "insertion"
