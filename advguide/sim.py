@@ -4,6 +4,8 @@
 
 # %% ../nbs/12_sim.ipynb #e0415af5
 from __future__ import annotations
+import atexit
+import math
 import os
 import numpy as np
 from .core import requires
@@ -21,6 +23,7 @@ requires("sim", "gymnasium", "dm_control", "gym_aloha", user=__name__)
 # %% ../nbs/12_sim.ipynb #e0415af5h
 import gymnasium as gym
 from gymnasium import spaces
+import mujoco as mj  # the MuJoCo bindings (`mujoco` here is dm_control's wrapper)
 from dm_control import mujoco
 from dm_control.rl import control
 from gym_aloha.constants import ASSETS_DIR, DT
@@ -74,13 +77,13 @@ def qrot(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 # %% ../nbs/12_sim.ipynb #d4c1f0c7
 def qangle(a: np.ndarray, b: np.ndarray) -> float:
     "Angle (rad) of the rotation between two unit quaternions."
-    return float(2 * np.arccos(np.clip(abs(np.dot(a, b)), 0, 1)))
+    return float(2 * np.arccos(min(max(abs(np.dot(a, b)), 0.0), 1.0)))         # = np.clip, without its overhead
 
 def qtoward(a: np.ndarray, b: np.ndarray, max_angle: float) -> np.ndarray:
     "Unit quaternion `a` turned toward `b` by at most `max_angle` (rad), along the shortest arc (slerp)."
     if np.dot(a, b) < 0: b = -b
     ang = qangle(a, b)
-    if ang <= max_angle or ang < 1e-9: return b / np.linalg.norm(b)
+    if ang <= max_angle or ang < 1e-9: return b / math.sqrt(b.dot(b))          # = b / np.linalg.norm(b)
     f, th = max_angle / ang, ang / 2
     out = (np.sin((1 - f) * th) * a + np.sin(f * th) * b) / np.sin(th)
     return out / np.linalg.norm(out)
@@ -103,7 +106,7 @@ def ee_pose(physics, arm: int) -> tuple[np.ndarray, np.ndarray]:
 
 # %% ../nbs/12_sim.ipynb #f80a6d48
 class _Quiet:
-    "Mixin for gym-aloha's EE tasks: no images in the observation, seeded objects, targets on the grippers at reset."
+    "Mixin for gym-aloha's EE tasks: no images in the observation, seeded objects, grippers' targets, fast reward."
     seed = 0
     def get_observation(self, physics): return {}
     def initialize_episode(self, physics):
@@ -111,14 +114,47 @@ class _Quiet:
         physics.data.qpos[16:] = self.initial_objects(self.seed)
         physics.forward()
         for arm in (0, 1): physics.data.mocap_pos[arm], physics.data.mocap_quat[arm] = ee_pose(physics, arm)
+    def get_reward(self, physics) -> int:
+        "gym-aloha's staged reward, from the contacts' geom ids (its own loop looks each contact's names up)."
+        if "_ids" not in self.__dict__:
+            gid = lambda n: physics.model.name2id(n, "geom")
+            self._ids = {k: {(gid(a), gid(b)) for a, b in v} for k, v in self.CONTACTS.items()}
+        n, c = physics.data.ncon, physics.data.contact
+        on = set(zip(c.geom1[:n].tolist(), c.geom2[:n].tolist()))
+        return self.staged({k: not ids.isdisjoint(on) for k, ids in self._ids.items()})
 
 class _Transfer(_Quiet, TransferCubeEndEffectorTask):
+    CONTACTS = {"left": [("red_box", "vx300s_left/10_left_gripper_finger")],
+                "right": [("red_box", "vx300s_right/10_right_gripper_finger")], "table": [("red_box", "table")]}
     @staticmethod
     def initial_objects(seed): return sample_box_pose(seed)
+    @staticmethod
+    def staged(c: dict) -> int:
+        "gym-aloha's transfer reward from which contacts are on."
+        r = 1 if c["right"] else 0
+        if c["right"] and not c["table"]: r = 2
+        if c["left"]: r = 3
+        if c["left"] and not c["table"]: r = 4
+        return r
+
+_SOCKET = [f"socket-{i}" for i in range(1, 5)]
 
 class _Insertion(_Quiet, InsertionEndEffectorTask):
+    CONTACTS = {"left": [(s, "vx300s_left/10_left_gripper_finger") for s in _SOCKET],
+                "right": [("red_peg", "vx300s_right/10_right_gripper_finger")], "peg_table": [("red_peg", "table")],
+                "socket_table": [(s, "table") for s in _SOCKET], "peg_socket": [("red_peg", s) for s in _SOCKET],
+                "pin": [("red_peg", "pin")]}
     @staticmethod
     def initial_objects(seed): return np.concatenate(sample_insertion_pose(seed))
+    @staticmethod
+    def staged(c: dict) -> int:
+        "gym-aloha's insertion reward from which contacts are on."
+        free = not c["peg_table"] and not c["socket_table"]
+        r = 1 if c["left"] and c["right"] else 0
+        if c["left"] and c["right"] and free: r = 2
+        if c["peg_socket"] and free: r = 3
+        if c["pin"]: r = 4
+        return r
 
 # %% ../nbs/12_sim.ipynb #3ca50c0d
 def _physics(task: str):
@@ -149,6 +185,7 @@ class AlohaEE(gym.Env):
         self._env = control.Environment(self.physics, task_cls(), float("inf"),
                                         control_timestep=DT, n_sub_steps=None, flat_observation=False)
         self.action_space = spaces.Box(-np.inf, np.inf, (ACTION_DIM,), np.float64)
+        self._n_sub = control.compute_n_steps(DT, self.physics.timestep())   # physics steps per control step
         self.n_subtasks, self.t, self.stage, self.seed = len(SUBTASKS[task]), 0, 0, seed
 
 # %% ../nbs/12_sim.ipynb #b5749fa7
@@ -180,48 +217,66 @@ def check_action(action) -> np.ndarray:
     if not np.isfinite(a).all():
         raise ValueError(f"action: non-finite value at index {int(np.flatnonzero(~np.isfinite(a))[0])}")
     a = a.copy()
-    for o, side in ((0, "left"), (8, "right")):
-        n = np.linalg.norm(a[o + 3:o + 7])
+    for o, side in ((0, "left"), (8, "right")):      # the same arithmetic as np.linalg.norm and np.clip, called cheaply
+        q = a[o + 3:o + 7]
+        n = math.sqrt(q.dot(q))
         if n < 1e-6: raise ValueError(f"action: zero quaternion for the {side} arm (indices {o + 3}-{o + 6})")
-        a[o + 3:o + 7] /= n
-        a[o:o + 3] = np.clip(a[o:o + 3], WORKSPACE[:, 0], WORKSPACE[:, 1])
-        a[o + 7] = np.clip(a[o + 7], 0, 1)
+        q /= n
+        a[o:o + 3] = np.minimum(np.maximum(a[o:o + 3], WORKSPACE[:, 0]), WORKSPACE[:, 1])
+        a[o + 7] = min(max(a[o + 7], 0.0), 1.0)
     return a
 
 # %% ../nbs/12_sim.ipynb #9188f76b
 @patch
 def limit(self: AlohaEE, action: np.ndarray) -> np.ndarray:
     "`action` with each gripper target moved at most MAX_SPEED / MAX_TURN per step (a real arm's rate limit)."
-    a, d = np.array(action, dtype=np.float64), self.physics.data
+    a, d, cap = np.array(action, dtype=np.float64), self.physics.data, MAX_SPEED * DT
     for arm, o in ((0, 0), (1, 8)):
-        step = a[o:o + 3] - d.mocap_pos[arm]
-        n = np.linalg.norm(step)
-        cap = MAX_SPEED * DT
-        if n > cap: a[o:o + 3] = d.mocap_pos[arm] + step * cap / n
+        pos = d.mocap_pos[arm]
+        step = a[o:o + 3] - pos
+        n = math.sqrt(step.dot(step))                                    # = np.linalg.norm(step)
+        if n > cap: a[o:o + 3] = pos + step * cap / n
         a[o + 3:o + 7] = qtoward(np.array(d.mocap_quat[arm]), a[o + 3:o + 7], MAX_TURN * DT)
     return a
 
 @patch
+def step_quiet(self: AlohaEE, action) -> int:
+    "One control step of `action` (validated, rate-limited) without building the observation; returns the stage."
+    a, task = self.limit(check_action(action)), self._env.task
+    task.before_step(a, self.physics)                                   # what dm_control's Environment.step does ...
+    self.physics.step(self._n_sub)
+    task.after_step(self.physics)
+    self.t += 1
+    self.stage = int(task.get_reward(self.physics))                      # ... less its observation and bookkeeping
+    return self.stage
+
+@patch
 def step(self: AlohaEE, action):
     "One control step of `action` (validated, rate-limited); returns (obs, staged reward, terminated, truncated, info)."
-    ts = self._env.step(self.limit(check_action(action)))
-    self.t += 1
-    self.stage = int(ts.reward)
+    self.step_quiet(action)
     done, timeout = self.stage == self.n_subtasks, self.t >= self.max_steps
     return self.observe(), float(self.stage), done, timeout, {"stage": self.stage}
 
 # %% ../nbs/12_sim.ipynb #ee8eedf5
+_RENDERERS = {}  # (task, height, width) -> the mujoco.Renderer of this process
+
+def _renderer(task: str, model, h: int, w: int) -> mj.Renderer:
+    "The shared renderer of `task` at (h, w), made on first use with `model` (any env's: they are the same)."
+    if (task, h, w) not in _RENDERERS:
+        first = not _RENDERERS
+        _RENDERERS[task, h, w] = mj.Renderer(model.ptr, h, w)
+        if first: atexit.register(lambda: [r.close() for r in _RENDERERS.values()])  # runs before EGL's own atexit
+    return _RENDERERS[task, h, w]
+
 @patch
 def render_cameras(self: AlohaEE, cameras=None, image_size=None) -> dict:
     "Images (h, w, 3 uint8) of `cameras` (default the env's), rendered now at `image_size` (default the env's)."
-    from dm_control.mujoco import Camera
     h, w = image_size or self.image_size
-    cams = self.__dict__.setdefault("_cams", {})                        # one scene per camera and size, reused
-    def cam(c):
-        key = (id(self.physics), c, h, w)
-        if key not in cams: cams[key] = Camera(self.physics, h, w, camera_id=c)
-        return cams[key]
-    return {c: cam(c).render().copy() for c in (cameras or self.cameras)}    # render() reuses its buffer
+    r, out = _renderer(self.task, self.physics.model, h, w), {}
+    for c in (cameras or self.cameras):
+        r.update_scene(self.physics.data.ptr, camera=c)
+        out[c] = r.render()                                             # a new array each call
+    return out
 
 # %% ../nbs/12_sim.ipynb #5b7f8533
 def make_env(task: str = "transfer",  # "transfer" or "insertion"
@@ -262,12 +317,10 @@ HOME = {"transfer": np.array([[-0.05, 0.25], [0.35, 0.65]]),
 
 def object_status(task: str, objects: np.ndarray) -> str:
     "'lost' (off the table or out of reach), 'displaced' (on the table outside `HOME`) or 'ok'; the worst object's."
-    worst = "ok"
-    for pos in np.asarray(objects, float).reshape(-1, 7)[:, :3]:
-        if np.any(pos < LOST[:, 0]) or np.any(pos > LOST[:, 1]): return "lost"
-        low = pos[2] < 0.04
-        if low and (np.any(pos[:2] < HOME[task][:, 0]) or np.any(pos[:2] > HOME[task][:, 1])): worst = "displaced"
-    return worst
+    pos = np.asarray(objects, float).reshape(-1, 7)[:, :3]
+    if ((pos < LOST[:, 0]) | (pos > LOST[:, 1])).any(): return "lost"
+    out = ((pos[:, :2] < HOME[task][:, 0]) | (pos[:, :2] > HOME[task][:, 1])).any(1) & (pos[:, 2] < 0.04)
+    return "displaced" if out.any() else "ok"
 
 # %% ../nbs/12_sim.ipynb #8a144521
 class Progress:
