@@ -54,6 +54,7 @@ class StudyConfig:
     n_takeover: int = 30  # rollouts with operator takeovers per task
     n_trials: int = 70  # paired evaluation trials per main condition, task and seed (3 seeds: 210 >= 200)
     n_trials_other: int = 34  # the same per control, screened and ablation condition (3 seeds: 102 >= 100)
+    trial_batch: int | None = 64  # trials stepped in lockstep with one batched policy call (None: one trial at a time)
     image_every: int = 10  # frames between camera renders (= policy re-queries); images are held in between
     execute: int = 10  # actions executed from each 50-step chunk before the policy is queried again
     pixels: int = 8  # coarse-pixel resolution of the camera embedding (`BlobEncoder`, policy and critics)
@@ -99,7 +100,7 @@ STAGES = {  # stage -> (the settings it depends on, the stages it is made from)
     "takeover": (("n_takeover", "patience", "image_every", "execute", "seed"), ("sft",)),
     "critics": (("pixels", "gamma", "critic_updates", "critic_batch", "critic_hidden", "seed"), ("demo", "rollout", "takeover", "sft")),
     "actors": (("n", "gamma", "pixels", "sample_stride", "post_updates", "actor_batch", "actor_hidden", "actor_layers", "seed"), ("critics",)),
-    "trials": (("n_trials", "n_trials_other", "image_every", "execute", "pixels", "seed"), ("actors",))}
+    "trials": (("n_trials", "n_trials_other", "image_every", "execute", "pixels", "trial_batch", "seed"), ("actors",))}
 UNCACHED = ("tasks", "n_boot", "workers", "vlm", "vlm_frames", "horizons", "regime", "seeds")  # settings no cached stage depends on
 READS = {"sft": ("demo",), "critics": ("demo", "rollout", "takeover"), "actors": ("demo", "rollout", "takeover")}  # datasets read
 
@@ -292,7 +293,8 @@ def _trial_block(args) -> pd.DataFrame:
     "Trials of one actor on a block of seeds (a worker process)."
     task, cond, path, block, cfg = args
     pol = ActorPolicy(load_actor(Path(path)), BlobEncoder(cfg["pixels"]))          # it queries the actor on one torch thread
-    records = rollout.run_trials(pol, task, block, condition=cond, image_every=cfg["image_every"], execute=cfg["execute"])
+    records = rollout.run_trials(pol, task, block, condition=cond, image_every=cfg["image_every"], execute=cfg["execute"],
+                                 batch=cfg["trial_batch"])                    # batched: float rounding only (12b_rollout)
     return load_trials(records, conditions=STUDY_CONDITIONS)
 
 def n_trials_of(cfg: StudyConfig, condition: str) -> int:
