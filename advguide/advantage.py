@@ -106,10 +106,12 @@ def construct(outs: dict,  # critic name -> its per-chunk outputs (columns q, v,
               table: pd.DataFrame,  # the chunk table (reward, done, episode)
               n: int = 10,  # n-step TD horizon, chunks
               gamma: float = 0.96,  # discount per chunk
+              critics=None,  # only these critics' constructions (None: all seven; each needs its outputs in `outs`)
              ) -> pd.DataFrame:
     "The seven (critic, advantage) constructions, one column each ('IQL/n-step TD', ...)."
     adv = {}
     for c, a in CONFIGS:
+        if critics is not None and c not in critics: continue
         o = outs[c]
         if a == "Q-V": adv[f"{c}/{a}"] = q_minus_v(o.q.to_numpy(), o.v.to_numpy())
         else: adv[f"{c}/{a}"] = nstep_td(table.reward, table.done, o.v, o.v_target, table.episode, n=n, gamma=gamma)

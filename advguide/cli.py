@@ -12,7 +12,7 @@ import pandas as pd
 from .core import array_fingerprint, atomic_path, cached, compute_device, config_key, data_fingerprint, file_fingerprint
 from .data import DatasetError, SOURCES, EMPTY_TAKEOVER, HUMAN_RULES, load_chunks, chunk_summary, read_episodes
 from .critic import METHODS, CriticConfig, critic_outputs, load_outputs, save_outputs, train_critic
-from .advantage import CONFIGS, nstep_td, q_minus_v
+from .advantage import construct as construct_advantages
 from .calibrate import RULES, Calibrator
 from .diagnostics import eta_squared, screen
 from .weights import batch_weights
@@ -22,9 +22,9 @@ from .actor import MAPPINGS
 __all__ = ['ENCODERS', 'ADVANTAGES', 'CRITIC_NAMES', 'WEIGHTINGS', 'USAGE', 'DatasetSpec', 'ConstructConfig', 'parse_config',
            'check_config', 'Stages', 'stage_key', 'run_stage', 'input_labels', 'merged_labels', 'training_dataset',
            'table_key', 'make_encoder', 'encoder_fingerprint', 'features_key', 'stage_features', 'critic_configs',
-           'aloe_sampler', 'stage_critics', 'constructions', 'calibration_key', 'stage_calibration', 'eta_rows',
-           'stage_diagnostics', 'plot_advantages', 'plot_weights', 'takeover_spans', 'report_episodes', 'plot_episodes',
-           'diagnostics_table', 'write_report', 'construct', 'train', 'main']
+           'aloe_sampler', 'stage_critics', 'calibration_key', 'stage_calibration', 'eta_rows', 'stage_diagnostics',
+           'plot_advantages', 'plot_weights', 'takeover_spans', 'report_episodes', 'plot_episodes', 'diagnostics_table',
+           'write_report', 'construct', 'train', 'main']
 
 # %% ../nbs/15_cli.ipynb #f475243f
 @dataclass
@@ -290,16 +290,6 @@ def stage_critics(cfg: ConstructConfig, st: Stages, table: pd.DataFrame, feats, 
         keys[name] = key
     return outs, cfgs, keys
 
-def constructions(outs: dict, table: pd.DataFrame, n: int, gamma: float) -> pd.DataFrame:
-    "The (critic, advantage) constructions of `CONFIGS` whose critic was trained, one column each ('IQL/n-step TD', ...)."
-    adv = {}
-    for c, a in CONFIGS:
-        if c not in outs: continue
-        o = outs[c]
-        adv[f"{c}/{a}"] = (q_minus_v(o.q.to_numpy(), o.v.to_numpy()) if a == "Q-V" else
-                           nstep_td(table.reward, table.done, o.v, o.v_target, table.episode, n=n, gamma=gamma))
-    return pd.DataFrame(adv)
-
 # %% ../nbs/15_cli.ipynb #bb56dfad
 def calibration_key(rule: str, table: pd.DataFrame, v_target: np.ndarray):
     "The key a calibration rule bins by: V- for value, relative time for temporal, None otherwise; and its name."
@@ -491,7 +481,7 @@ def construct(cfg: ConstructConfig) -> dict:
     tkey = table_key(table, root)
     feats, fkey = stage_features(cfg, st, root, table, tkey)
     outs, ccfgs, ckeys = stage_critics(cfg, st, table, feats, fkey, root)
-    adv = constructions(outs, table, cfg.n, cfg.critic.gamma)
+    adv = construct_advantages(outs, table, cfg.n, cfg.critic.gamma, critics=list(outs))   # the trained critics' only
     akey = stage_key(sorted(ckeys.items()), cfg.n, cfg.critic.gamma)
     u, z, cal, calkey = stage_calibration(cfg, st, table, adv, outs, akey)
     rows, eta = stage_diagnostics(cfg, st, table, feats, adv, u, outs, calkey)
