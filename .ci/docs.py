@@ -8,12 +8,14 @@ dropped, and after every exported cell an API entry (nbdev's `show_doc` of each 
 inserted as markdown. Sphinx then renders the staged notebooks without executing them (their outputs are the committed
 ones: `make outputs` regenerates those) and serves MathJax from the site itself (`sphinx-mathjax-offline`), so pages
 with equations render with no network."""
-import argparse, ast, importlib, json, re, shutil, sys
+import argparse, ast, importlib, json, shutil, sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from nbcells import directives, strip_directives  # noqa: E402  (the .ci folder's own module)
 
 ROOT = Path(__file__).resolve().parents[1]
 NBS = ROOT / "nbs"
-DIRECTIVE = re.compile(r"^\s*#\s*\|\s*(.*)$")
 
 CONF = '''project = "advguide"
 author = "advguide developers"
@@ -32,27 +34,6 @@ def notebooks() -> list[Path]:
     "The notebooks of the site, in reading order: the README notebook, the library chapters, the figure notebooks."
     lib = [p for p in sorted(NBS.glob("*.ipynb")) if p.name != "index.ipynb"]
     return [NBS / "index.ipynb", *lib, *sorted((NBS / "figures").glob("*.ipynb"))]
-
-
-def directives(src: str) -> dict:
-    "The nbdev directives of a cell (`#| export`, `#| hide`, `#| default_exp x`), name -> argument string."
-    out = {}
-    for line in src.splitlines():
-        m = DIRECTIVE.match(line)
-        if m is None:
-            if line.strip(): break
-            continue
-        name, _, arg = m.group(1).strip().partition(" ")
-        out[name] = arg.strip()
-    return out
-
-
-def strip_directives(src: str) -> str:
-    "The cell source without its leading `#|` lines."
-    lines = src.splitlines()
-    while lines and (DIRECTIVE.match(lines[0]) or not lines[0].strip()):
-        lines.pop(0)
-    return "\n".join(lines)
 
 
 def defined_names(src: str) -> list[str]:

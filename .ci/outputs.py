@@ -12,12 +12,14 @@ import argparse, hashlib, json, os, re, subprocess, sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).parent))
+from nbcells import directives  # noqa: E402  (the .ci folder's own module)
+
 ROOT = Path(__file__).resolve().parents[1]
 NBS = ROOT / "nbs"
 RECORD = NBS / "outputs.json"
 DISPLAY = "import pandas as _pd\n_pd.set_option('display.width', 120)\n_pd.set_option('display.max_columns', 30)"
 SKIP_FLAGS = {"slow"}                                              # settings.ini tst_flags: cells nbdev_test skips
-DIRECTIVE = re.compile(r"^\s*#\s*\|\s*(\S+)\s*(.*)$")
 TMP = re.compile(r"/tmp/[A-Za-z0-9_.-]+")
 STAMP = re.compile(r"\d{8}T\d{6}")                                 # a file name's time stamp: differs every run
 BAR = re.compile(r"[█▏▎▍▌▋▊▉]|\|\s*\d+/\d+ \[|\d+\.\d+% \[")           # a console progress bar's line
@@ -37,12 +39,8 @@ def source_hash(nb: dict) -> str:
 
 def skipped(src: str) -> bool:
     "Does nbdev_test skip this code cell (a skip flag, or `#| eval: false`)?"
-    for line in src.splitlines():
-        m = DIRECTIVE.match(line)
-        if m is None: return False
-        name, arg = m.group(1).rstrip(":"), m.group(2).strip().lower()
-        if name in SKIP_FLAGS or (name == "eval" and arg == "false"): return True
-    return False
+    d = directives(src)
+    return bool(SKIP_FLAGS & set(d)) or d.get("eval:", d.get("eval", "")).lower() == "false"
 
 
 def scrub(text: str) -> str:
