@@ -528,13 +528,13 @@ def train_policy(policy,  # a LeRobot PI05Policy / SmolVLAPolicy (e.g. `load_pol
         seed = int(torch.randint(2**62, (1,), generator=gen))
         part = share(len(rows), rank, world)
         return _policy_update(policy, model, opt, sched, cfg, batches, preprocess, rows, part, seed + rank, world)
+    fp = batches.fingerprint() if ckpt_dir else None                              # hashes the labels and the dataset
     history = train_loop(update, cfg, {"model": policy, "opt": opt, "sched": sched}, gen,
-                         path=Path(ckpt_dir) / "policy.pt" if ckpt_dir else None, stop_at=stop_at, progress=progress,
-                         data=batches.fingerprint() if ckpt_dir else None)
+                         path=Path(ckpt_dir) / "policy.pt" if ckpt_dir else None, stop_at=stop_at, progress=progress, data=fp)
     if ckpt_dir and rank == 0:
         if postprocess is None:
             postprocess = policy_processors(policy, batches.ds.meta.stats, tokenizer=processor_tokenizer(preprocess))[1]
-        info = {"condition": cfg.condition, "mapping": mapping, "chunk_len": batches.chunk_len, "data": batches.fingerprint(),
+        info = {"condition": cfg.condition, "mapping": mapping, "chunk_len": batches.chunk_len, "data": fp,
                 "updates": len(history)}
         save_policy(policy, Path(ckpt_dir) / "pretrained_model", preprocess, postprocess, info)
     return pd.DataFrame(history)

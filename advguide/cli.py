@@ -4,12 +4,12 @@
 
 # %% ../nbs/15_cli.ipynb #0d9fb45c
 from __future__ import annotations
-import contextlib, hashlib, html, json, shutil, sys, time
+import contextlib, html, json, shutil, sys, time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 import numpy as np
 import pandas as pd
-from .core import array_fingerprint, atomic_path, cached, compute_device, config_key, data_fingerprint, file_fingerprint
+from .core import array_fingerprint, atomic_path, cached, compute_device, config_key, data_fingerprint, file_fingerprint, part_fingerprints
 from .data import DatasetError, SOURCES, EMPTY_TAKEOVER, HUMAN_RULES, load_chunks, chunk_summary, read_episodes
 from .critic import METHODS, CriticConfig, critic_outputs, load_outputs, save_outputs, train_critic
 from .advantage import construct as construct_advantages
@@ -230,11 +230,7 @@ def encoder_fingerprint(path) -> str | None:
     p = Path(path)
     if p.is_file(): return file_fingerprint(p)[:16]
     if not p.is_dir(): raise ValueError(f"--encoder_path={path}: no such checkpoint file or folder; give a local checkpoint")
-    h = hashlib.sha256()
-    for f in sorted(q for q in p.rglob("*") if q.is_file() and not q.name.startswith(".")):
-        h.update(f.relative_to(p).as_posix().encode() + b"\0")
-        file_fingerprint(f, h)
-    return h.hexdigest()[:16]
+    return part_fingerprints(p, ("",))[""][:16]                                    # the folder's files, as a dataset's
 
 def features_key(cfg: ConstructConfig, tkey: str) -> str:
     "Key of the features stage: the table's key, the encoder and its checkpoint's content (not its path), the features read."
@@ -470,7 +466,7 @@ def write_report(out: Path, cfg: ConstructConfig, table, u, z, frames, exposure:
 # %% ../nbs/15_cli.ipynb #792f9f07
 def construct(cfg: ConstructConfig) -> dict:
     "Run (or resume) every stage of `cfg`; returns the paths of the training dataset, the weights file and the report."
-    from advguide.lerobot import read_exposure, read_weights, weight_frames, write_weights
+    from advguide.lerobot import exposure_path, weight_frames, write_weights
     check_config(cfg)
     out = Path(cfg.output_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -492,10 +488,9 @@ def construct(cfg: ConstructConfig) -> dict:
             "critic": {**asdict(ccfgs[name]), "sampler": outs[name].attrs.get("sampler")},   # ALOE: who sampled its chunks
             "mapping": cfg.mapping, "episode_labels": None if labels is None else str(opts["episodes"]),
             "inputs": [dict(root=d.root, source=d.source, success=d.success, episodes=d.episodes) for d in cfg.datasets]}
-    wpath = run_stage(st, "weights file", out / "weights.parquet",
-                      lambda p: write_weights(p, weight_frames(table, u, z, root), root, meta), cache=False)
-    frames, wmeta = read_weights(wpath, root)
-    exposure = read_exposure(wpath, frames, wmeta)                                  # the JSON of this very parquet
+    frames = weight_frames(table, u, z, root)                                      # checked against the data there
+    wpath = run_stage(st, "weights file", out / "weights.parquet", lambda p: write_weights(p, frames, root, meta), cache=False)
+    exposure = json.loads(exposure_path(wpath).read_text())                        # just written beside it, for these frames
     summary = {"training dataset": str(root), "weights": str(wpath), "frames": len(frames), "chunks": len(table),
                "episodes": int(table.episode.nunique()), "chunk_len": int(table.attrs["chunk_len"]), "fps": table.attrs["fps"]}
     report = run_stage(st, "report", out / "report.html", cache=False,
