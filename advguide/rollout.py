@@ -57,6 +57,15 @@ class _Recorder:
         out["images"] = {c: np.stack(v) for c, v in self.images.items()}
         return out
 
+# %% ../nbs/12b_rollout.ipynb #a12d1ec1
+def _episode_settings(policy, operator, execute, privileged, source) -> tuple[bool, str]:
+    "`rollout`'s and `rollout_batch`'s shared arguments checked, with their defaults: (privileged, source)."
+    if execute is not None and execute < 1: raise ValueError(f"execute must be >= 1, got {execute}")
+    privileged = isinstance(policy, Expert) if privileged is None else privileged
+    source = source or ("takeover" if operator is not None else "rollout")
+    if source not in SOURCES: raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+    return privileged, source
+
 # %% ../nbs/12b_rollout.ipynb #43e70710
 def rollout(env: AlohaEE,  # the env (its task, cameras and image size are used)
             policy,  # obs -> action chunk (H, 16); optional `reset(seed)`
@@ -69,10 +78,7 @@ def rollout(env: AlohaEE,  # the env (its task, cameras and image size are used)
             source: str | None = None,  # data source label; default 'takeover' with an operator, else 'rollout'
            ) -> dict:
     "Run one episode; per-frame arrays, images, labels, and the outcome (`success`, `termination`, `failure`)."
-    if execute is not None and execute < 1: raise ValueError(f"execute must be >= 1, got {execute}")
-    privileged = isinstance(policy, Expert) if privileged is None else privileged
-    source = source or ("takeover" if operator is not None else "rollout")
-    if source not in SOURCES: raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+    privileged, source = _episode_settings(policy, operator, execute, privileged, source)
     obs, _ = env.reset(seed=seed)
     if hasattr(policy, "reset"): policy.reset(seed)
     if operator is not None: operator.reset(seed)
@@ -271,10 +277,7 @@ def rollout_batch(task: str,  # "transfer" or "insertion"
     "Outcomes of one episode per seed (in `seeds`' order), stepped `batch` at a time with one policy call per step."
     check_task(task)
     if batch < 1: raise ValueError(f"batch must be >= 1, got {batch}")
-    if execute is not None and execute < 1: raise ValueError(f"execute must be >= 1, got {execute}")
-    privileged = isinstance(policy, Expert) if privileged is None else privileged
-    source = source or ("takeover" if operator is not None else "rollout")
-    if source not in SOURCES: raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
+    privileged, source = _episode_settings(policy, operator, execute, privileged, source)
     cameras = cameras or ((policy.camera,) if isinstance(getattr(policy, "camera", None), str) else ("top",))
     seeds = [int(s) for s in seeds]
     envs = [make_env(task, seed=s, cameras=cameras) for s in seeds[:batch]]
