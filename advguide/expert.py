@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 import numpy as np
 from fastcore.basics import patch
-from .sim import FPS, check_task, qangle, qaxis, qmul, qrot, qtoward, yaw_of
+from .sim import FPS, axis_x, check_task, qangle, qaxis, qmul, qtoward, yaw_of
 
 # %% auto #0
 __all__ = ['PICK_R', 'PICK_L', 'MEET_L', 'MEET', 'HELD', 'ExpertConfig', 'held', 'Expert', 'RandomPolicy', 'Operator']
@@ -174,10 +174,6 @@ def _plan_transfer(self: Expert, obs) -> list:
     return [(L.pos.copy(), MEET_L, 0.0, 1.0), (R.pos + ([0.1, 0, 0] if R.grip > 0.95 else 0), PICK_R, 1.0, 1.0)]
 
 # %% ../nbs/12a_expert.ipynb #e81e82a7
-def _axis_x(q) -> np.ndarray:
-    "The body x axis (the long axis of the peg and of the socket) of orientation `q`, in the world frame."
-    return qrot(q, np.array([1.0, 0, 0]))
-
 def _quat_between(u, v) -> np.ndarray:
     "The smallest rotation taking unit vector `u` to unit vector `v`."
     q = np.r_[1 + float(np.dot(u, v)), np.cross(u, v)]
@@ -189,7 +185,7 @@ def _insert_right(self: Expert, obs) -> tuple:
     "Right-arm waypoint of the insertion: peg parallel to the socket axis, on it, then pushed onto the pin."
     o, R = obs["objects"], self.arms[1]
     peg, sock = o[0:3], o[7:10]
-    a_s, a_p = _axis_x(o[10:14]), _axis_x(o[3:7])
+    a_s, a_p = axis_x(o[10:14]), axis_x(o[3:7])
     if np.dot(a_s, a_p) < 0: a_p = -a_p
     if a_s[0] < 0: a_s = -a_s                                   # the peg comes in from the right (+x)
     off = peg - sock

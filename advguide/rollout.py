@@ -51,9 +51,11 @@ class _Recorder:
         for k, v in kw.items(): self.d[k].append(v)
         for c, im in images.items(): self.images.setdefault(c, []).append(im)
     def arrays(self, n_subtasks) -> dict:
-        "The recorded frames as arrays, plus `subtask` (the sub-task being worked on)."
+        "The recorded frames as arrays, plus `subtask` (the sub-task being worked on) and `entered` (see `features`)."
         out = {k: np.asarray(v) for k, v in self.d.items()}
         out["subtask"] = np.minimum(out["completed"], n_subtasks - 1)
+        c = out["completed"]
+        out["entered"] = np.where(np.r_[True, c[1:] != c[:-1]], 1 << c, 0)     # 2^k at the first frame of progress k
         out["images"] = {c: np.stack(v) for c, v in self.images.items()}
         return out
 
@@ -158,7 +160,7 @@ def features(episode: dict) -> dict:
                                         "names": ["height", "width", "channels"]}
     scalar = lambda d: {"dtype": d, "shape": (1,), "names": None}
     f.update(source=scalar("int64"), intervention=scalar("bool"), success=scalar("bool"), subtask=scalar("int64"),
-             stage=scalar("int64"), completed=scalar("int64"), rendered=scalar("bool"))
+             stage=scalar("int64"), completed=scalar("int64"), entered=scalar("int64"), rendered=scalar("bool"))
     return f
 
 # %% ../nbs/12b_rollout.ipynb #5796ca33
@@ -172,6 +174,7 @@ def _frames(ep: dict):
                "source": np.array([code]), "intervention": np.array([bool(ep["intervention"][i])]),
                "success": np.array([bool(ep["success"])]), "subtask": np.array([int(ep["subtask"][i])]),
                "stage": np.array([int(ep["stage"][i])]), "completed": np.array([int(ep["completed"][i])]),
+               "entered": np.array([int(ep["entered"][i])]),
                "rendered": np.array([bool(ep["rendered"][i])]), "task": TASK_TEXT[ep["task"]]}
 
 # %% ../nbs/12b_rollout.ipynb #87a5719a
@@ -199,8 +202,8 @@ def write_dataset(root: str | Path,  # dataset folder (replaced atomically)
 
 # %% ../nbs/12b_rollout.ipynb #0934629e
 def load_sim(root: str | Path, **kwargs) -> pd.DataFrame:
-    "The chunk table of a simulated dataset: one-second chunks, with the final `completed` and `stage` of each chunk."
-    return load_chunks(root, chunk_len=FPS, extra={"completed": "last", "stage": "max"}, **kwargs)
+    "The chunk table of a simulated dataset: one-second chunks, with each chunk's final `completed`, `stage` and `entered`."
+    return load_chunks(root, chunk_len=FPS, extra={"completed": "last", "stage": "max", "entered": "sum"}, **kwargs)
 
 # %% ../nbs/12b_rollout.ipynb #40d5395f
 class _Slot:

@@ -11,10 +11,11 @@ import numpy as np
 from .core import requires
 
 # %% auto #0
-__all__ = ['FPS', 'ACTION_DIM', 'STATE_DIM', 'TASK_NAMES', 'SUBTASKS', 'TASK_TEXT', 'MAX_STEPS', 'WORKSPACE', 'MAX_SPEED',
-           'MAX_TURN', 'PRIVILEGED', 'PHASE_SPLIT', 'LOST', 'HOME', 'check_task', 'qmul', 'qconj', 'qaxis', 'qrot',
-           'qangle', 'qtoward', 'yaw_of', 'ee_pose', 'AlohaEE', 'check_action', 'make_env', 'advance',
-           'completed_subtasks', 'object_status', 'Progress']
+__all__ = ['FPS', 'ACTION_DIM', 'STATE_DIM', 'TASK_NAMES', 'SUBTASKS', 'TASK_TEXT', 'MAX_STEPS', 'LIFT', 'HELD_OFF', 'GRIPPING',
+           'CLEAR', 'ALIGNED', 'SUBTASK_SPEC', 'WORKSPACE', 'MAX_SPEED', 'MAX_TURN', 'PRIVILEGED', 'PHASE_SPLIT',
+           'LOST', 'HOME', 'check_task', 'qmul', 'qconj', 'qaxis', 'qrot', 'qangle', 'qtoward', 'yaw_of', 'ee_pose',
+           'axis_x', 'peg_alignment', 'AlohaEE', 'check_action', 'make_env', 'advance', 'completed_subtasks',
+           'object_status', 'Progress']
 
 # %% ../nbs/12_sim.ipynb #e0415af5r
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless rendering; must be set before dm_control / mujoco load
@@ -36,11 +37,18 @@ FPS = 50  # control rate, Hz (gym-aloha's DT = 0.02 s)
 ACTION_DIM = 16  # [left xyz, left quat wxyz, left grip, right xyz, right quat wxyz, right grip]
 STATE_DIM = 14  # qpos: per arm 6 joints + normalized gripper opening
 TASK_NAMES = ("transfer", "insertion")  # the simulated tasks
-SUBTASKS = {"transfer": ("touch", "lift", "second gripper touch", "transferred"),
-            "insertion": ("both grasped", "both lifted", "peg touching socket", "inserted")}  # = staged reward 1..4
+SUBTASKS = {"transfer": ("grasp", "lift", "second gripper grasp", "release"),
+            "insertion": ("both grasped", "both lifted", "peg aligned", "inserted")}  # = sub-task stages 1..4
 TASK_TEXT = {"transfer": "pick up the cube with the right arm and hand it over to the left arm",
              "insertion": "pick up the socket and the peg and insert the peg into the socket"}  # language instructions
-MAX_STEPS = {"transfer": 500, "insertion": 600}  # timeout: >= the longest expert demo (327 / 571 steps, 20 seeds)
+MAX_STEPS = {"transfer": 500, "insertion": 600}  # timeout, steps: the expert succeeds within it 19 / 20 and 20 / 20 times
+LIFT = {"transfer": 0.17, "insertion": 0.12}  # object centre height (m) that counts as lifted: ~15 / 10 cm off the table
+HELD_OFF = 0.10  # transfer: the cube's centre height (m) above which it is held in the air during the hand-over
+GRIPPING = 0.9  # transfer: the left gripper's opening (0 closed ... 1 open) below which it grips the cube it touches
+CLEAR = 0.05  # transfer: the right gripper's distance (m) from the cube that counts as having let go of it
+ALIGNED = (0.2, 0.01)  # insertion: peg axis within this angle (rad) of the socket's, and this far (m) off its axis
+SUBTASK_SPEC = dict(subtasks=SUBTASKS, lift=LIFT, held_off=HELD_OFF, gripping=GRIPPING, clear=CLEAR,
+                    aligned=ALIGNED, max_steps=MAX_STEPS)  # what defines the sub-tasks: part of every dataset's cache key
 WORKSPACE = np.array([[-0.45, 0.45], [0.15, 0.85], [0.0, 0.45]])  # x, y, z limits of gripper targets, m
 MAX_SPEED, MAX_TURN = 0.5, 5.0  # rate limits of the gripper targets: m/s and rad/s (the expert moves at 0.25 and 2.5)
 PRIVILEGED = ("objects", "stage")  # observation keys only the expert and the bookkeeping may read
@@ -104,6 +112,18 @@ def ee_pose(physics, arm: int) -> tuple[np.ndarray, np.ndarray]:
     qm = qm / np.linalg.norm(qm)
     return pg - qrot(qm, prel), qm
 
+# %% ../nbs/12_sim.ipynb #a7c1e5f0
+def axis_x(q: np.ndarray) -> np.ndarray:
+    "The body x axis (the long axis of the peg and of the socket) of orientation `q`, in the world frame."
+    return qrot(q, np.array([1.0, 0, 0]))
+
+def peg_alignment(objects: np.ndarray) -> tuple[float, float]:
+    "(angle between the peg's and the socket's long axes, rad; distance of the peg's centre from the socket's axis, m)."
+    a_s, a_p = axis_x(objects[10:14]), axis_x(objects[3:7])
+    off = objects[0:3] - objects[7:10]
+    lateral = off - off.dot(a_s) * a_s
+    return math.acos(min(abs(float(a_s.dot(a_p))), 1.0)), math.sqrt(lateral.dot(lateral))
+
 # %% ../nbs/12_sim.ipynb #f80a6d48
 class _Quiet:
     "Mixin for gym-aloha's EE tasks: no images in the observation, seeded objects, grippers' targets, fast reward."
@@ -114,14 +134,20 @@ class _Quiet:
         physics.data.qpos[16:] = self.initial_objects(self.seed)
         physics.forward()
         for arm in (0, 1): physics.data.mocap_pos[arm], physics.data.mocap_quat[arm] = ee_pose(physics, arm)
-    def get_reward(self, physics) -> int:
-        "gym-aloha's staged reward, from the contacts' geom ids (its own loop looks each contact's names up)."
+    def contacts(self, physics) -> dict:
+        "Which of the task's contact pairs are on now, from the contacts' geom ids (gym-aloha looks up both names)."
         if "_ids" not in self.__dict__:
             gid = lambda n: physics.model.name2id(n, "geom")
             self._ids = {k: {(gid(a), gid(b)) for a, b in v} for k, v in self.CONTACTS.items()}
         n, c = physics.data.ncon, physics.data.contact
         on = set(zip(c.geom1[:n].tolist(), c.geom2[:n].tolist()))
-        return self.staged({k: not ids.isdisjoint(on) for k, ids in self._ids.items()})
+        return {k: not ids.isdisjoint(on) for k, ids in self._ids.items()}
+    def gym_reward(self, physics) -> int:
+        "gym-aloha's staged reward (kept to compare with: the sub-tasks no longer use it)."
+        return self.gym_staged(self.contacts(physics))
+    def get_reward(self, physics) -> int:
+        "The sub-task stage 0-4 now, from contacts and object poses (see Sub-tasks)."
+        return self.staged(self.contacts(physics), physics.data.qpos[16:], ee_pose(physics, 1)[0], self.get_qpos(physics)[6])
 
 class _Transfer(_Quiet, TransferCubeEndEffectorTask):
     CONTACTS = {"left": [("red_box", "vx300s_left/10_left_gripper_finger")],
@@ -129,12 +155,23 @@ class _Transfer(_Quiet, TransferCubeEndEffectorTask):
     @staticmethod
     def initial_objects(seed): return sample_box_pose(seed)
     @staticmethod
-    def staged(c: dict) -> int:
+    def gym_staged(c: dict) -> int:
         "gym-aloha's transfer reward from which contacts are on."
         r = 1 if c["right"] else 0
         if c["right"] and not c["table"]: r = 2
         if c["left"]: r = 3
         if c["left"] and not c["table"]: r = 4
+        return r
+    @staticmethod
+    def staged(c: dict, objects: np.ndarray, right: np.ndarray, left_grip: float) -> int:
+        "The transfer's sub-task stage from contacts, the cube's pose, the right gripper's position, the left's opening."
+        z, air = objects[2], not c["table"]
+        held = air and z > HELD_OFF and left_grip < GRIPPING      # in the left fingers, not lying on the open gripper
+        d = objects[:3] - right
+        r = 1 if c["right"] else 0
+        if c["right"] and air and z > LIFT["transfer"]: r = 2
+        if c["left"] and held: r = 3
+        if c["left"] and held and not c["right"] and math.sqrt(d.dot(d)) > CLEAR: r = 4
         return r
 
 _SOCKET = [f"socket-{i}" for i in range(1, 5)]
@@ -147,12 +184,24 @@ class _Insertion(_Quiet, InsertionEndEffectorTask):
     @staticmethod
     def initial_objects(seed): return np.concatenate(sample_insertion_pose(seed))
     @staticmethod
-    def staged(c: dict) -> int:
+    def gym_staged(c: dict) -> int:
         "gym-aloha's insertion reward from which contacts are on."
         free = not c["peg_table"] and not c["socket_table"]
         r = 1 if c["left"] and c["right"] else 0
         if c["left"] and c["right"] and free: r = 2
         if c["peg_socket"] and free: r = 3
+        if c["pin"]: r = 4
+        return r
+    @staticmethod
+    def staged(c: dict, objects: np.ndarray, right: np.ndarray, left_grip: float) -> int:
+        "The insertion's sub-task stage from contacts and the peg's and socket's poses (`right`, `left_grip` unused)."
+        peg, sock = objects[0:3], objects[7:10]
+        up = not c["peg_table"] and not c["socket_table"] and min(peg[2], sock[2]) > LIFT["insertion"]
+        r = 1 if c["left"] and c["right"] else 0
+        if r and up: r = 2
+        if r == 2:
+            angle, off_axis = peg_alignment(objects)
+            if angle < ALIGNED[0] and off_axis < ALIGNED[1]: r = 3
         if c["pin"]: r = 4
         return r
 
@@ -252,7 +301,7 @@ def step_quiet(self: AlohaEE, action) -> int:
 
 @patch
 def step(self: AlohaEE, action):
-    "One control step of `action` (validated, rate-limited); returns (obs, staged reward, terminated, truncated, info)."
+    "One control step of `action` (validated, rate-limited); returns (obs, sub-task stage, terminated, truncated, info)."
     self.step_quiet(action)
     done, timeout = self.stage == self.n_subtasks, self.t >= self.max_steps
     return self.observe(), float(self.stage), done, timeout, {"stage": self.stage}
@@ -291,21 +340,24 @@ def make_env(task: str = "transfer",  # "transfer" or "insertion"
     return env
 
 # %% ../nbs/12_sim.ipynb #6c5ebc1f
-PHASE_SPLIT = 2  # sub-tasks 1-2 (grasp, lift) form the first phase, 3-4 (handover / insertion) the second
+PHASE_SPLIT = {"transfer": 2, "insertion": 4}  # sub-tasks 1..split form the first phase (insertion: nested, one phase)
 
 def advance(completed: int,  # sub-tasks completed so far
-            stage: int,  # the staged reward now
+            stage: int,  # the sub-task stage now
+            split: int = 2,  # the last sub-task of the first phase (`PHASE_SPLIT[task]`)
            ) -> tuple[int, bool]:
     "(sub-tasks completed after seeing `stage`, whether `stage` is out of order)."
     if stage <= completed: return completed, False
-    if stage <= PHASE_SPLIT or completed >= PHASE_SPLIT: return stage, False
+    if stage <= split or completed >= split: return stage, False
     return completed, True
 
-def completed_subtasks(stages) -> tuple[np.ndarray, int]:
+def completed_subtasks(stages,  # sub-task stages, one per step
+                       split: int = 2,  # the last sub-task of the first phase (`PHASE_SPLIT[task]`)
+                      ) -> tuple[np.ndarray, int]:
     "Sub-tasks completed after each stage of a sequence, and the index of the first out-of-order stage (-1 if none)."
     k, out, first = 0, [], -1
     for i, s in enumerate(np.asarray(stages, int)):
-        k, bad = advance(k, int(s))
+        k, bad = advance(k, int(s), split)
         if bad and first < 0: first = i
         out.append(k)
     return np.array(out, np.int64), first
@@ -330,7 +382,7 @@ class Progress:
         self.completed, self.failure = 0, ""
     def update(self, stage: int, objects: np.ndarray) -> int:
         "Account for the stage and object poses after a step; returns sub-tasks completed."
-        self.completed, bad = advance(self.completed, int(stage))
+        self.completed, bad = advance(self.completed, int(stage), PHASE_SPLIT[self.task])
         if not self.failure:
             if bad: self.failure = "out_of_order"
             elif object_status(self.task, objects) == "lost": self.failure = "lost"

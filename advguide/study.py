@@ -108,7 +108,9 @@ def stage_key(cfg: StudyConfig, stage: str, data: dict | None = None) -> str:  #
     "A short hash of `stage`'s settings, of the keys of the stages it is made from and of the datasets it reads."
     (fields, up), fp = STAGES[stage], [(data or {}).get(d) for d in READS.get(stage, ())]
     if None in fp: raise ValueError(f"stage_key: {stage!r} reads the datasets {READS[stage]}: pass their fingerprints as data=")
-    return config_key({"stage": stage, **{f: getattr(cfg, f) for f in fields}, "from": [stage_key(cfg, u, data) for u in up], "data": fp}, n=10)
+    spec = sim.SUBTASK_SPEC if not up else None                                   # what the simulator records as sub-tasks
+    return config_key({"stage": stage, **{f: getattr(cfg, f) for f in fields}, "from": [stage_key(cfg, u, data) for u in up], "data": fp,
+                       "sim": spec}, n=10)
 
 def stage_path(work: Path, cfg: StudyConfig, stage: str, suffix: str = "", data=None) -> Path:
     "Where `stage` is cached under a task's work folder: `<stage>-<key><suffix>`; `data`: the dataset roots made so far or their fingerprints."
@@ -178,7 +180,9 @@ def regime_check(task_outputs: dict,  # a run's outputs: "advantages" (chunk lab
         rate, what = (float(init.success.mean()), "SFT Init trials") if have else (float(roll.mean()) if len(roll) else 0.0, "rollouts")
         share = tab.subtask[tab.subtask >= 0].value_counts(normalize=True)
         wins = tab[tab.success.astype(bool)]
-        passed = wins.groupby("episode").subtask.agg(set)
+        if "entered" in wins:                                # bit k: the episode had frames with k sub-tasks completed
+            passed = wins.groupby("episode").entered.sum().map(lambda m: {k for k in range(m.bit_length()) if m >> k & 1})
+        else: passed = wins.groupby("episode").subtask.agg(set)             # chunk labels only: a short sub-task may be missed
         every = set.intersection(*passed) if len(passed) else set()
         good = sorted(int(k) for k in every if share.get(k, 0) >= REGIME["share"])
         rows += [dict(task=task, criterion=f"SFT Init success ({what})", value=rate,
@@ -354,7 +358,7 @@ def run_task(task: str, cfg: StudyConfig, work_dir, log=print) -> dict:
     times[-1]["made_s"] = made_seconds(roots + [stage_path(w, cfg, "sft", ".pt", roots)])       # as made, not as cached
     with timer("critics", stage_path(w, cfg, "critics", "", roots)):
         table, feats, outs, adv = stage_critics(task, cfg, w, roots, sft, log)
-    keep = table[["episode", "t", "source", "human", "subtask", "completed", "success"]].assign(task=task, gt_label=gt_labels(table))
+    keep = table[["episode", "t", "source", "human", "subtask", "completed", "entered", "success"]].assign(task=task, gt_label=gt_labels(table))
     regime = regime_check({"advantages": keep}, strict=cfg.regime == "check")          # before any Stage III result
     with timer("diagnostics"):
         vlm = vlm_segments(roots, table, sim.TASK_TEXT[task], sim.SUBTASKS[task], cfg.vlm, cfg.vlm_frames, w / "vlm", log)

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 pytest.importorskip("gym_aloha")
-from advguide.sim import ACTION_DIM, FPS, MAX_STEPS, check_action, completed_subtasks, make_env
+from advguide.sim import ACTION_DIM, FPS, MAX_STEPS, PHASE_SPLIT, check_action, completed_subtasks, make_env
 from advguide.expert import Expert, Operator
 from advguide.rollout import HoldPolicy, collect, load_sim, rollout, run_trials, write_dataset
 from advguide.trials import load_trials
@@ -38,7 +38,7 @@ def test_expert_succeeds_with_monotone_stages_matching_reward(task, seed):
     assert ep["success"] and ep["termination"] == "success" and ep["failure"] == ""
     assert ep["n_frames"] <= MAX_STEPS[task]
     assert np.all(np.diff(ep["completed"]) >= 0) and ep["completed"][0] == 0
-    done, bad = completed_subtasks(ep["reward"])
+    done, bad = completed_subtasks(ep["reward"], PHASE_SPLIT[task])
     assert bad == -1 and done[-1] == 4
     np.testing.assert_array_equal(ep["completed"][1:], done[:-1])        # frame labels = bookkeeping of the rewards
     np.testing.assert_array_equal(ep["stage"][1:], ep["reward"][:-1])
@@ -187,3 +187,37 @@ def test_batched_actor_outcome_rates_agree_with_the_loop():
         d = full[col].astype(float) - loop[col].astype(float)           # paired by seed
         half = 1.96 * max(d.std(ddof=1), 1e-12) / np.sqrt(len(d))
         assert abs(d.mean()) <= half or d.abs().max() == 0, (col, d.tolist())
+
+
+def test_subtasks_are_passed_by_every_success_and_hold_real_shares():
+    """Issue 18: gym-aloha's staged reward left transfer's chunks by sub-task at 486 / 15 / 439 / 0 (its stage 3 never
+    occurs: a left gripper touching a cube in the air is already stage 4). The sub-task stages from contact and pose
+    events give every sub-task frames in each expert success, and at least three sub-tasks >= 10 % of the chunks."""
+    for task, seeds in (("transfer", range(6)), ("insertion", range(6))):
+        env, starts, gym_stages, every = make_env(task), [], set(), set(range(4))
+        for s in seeds:
+            ep = rollout(env, Expert(task), seed=s)
+            assert ep["success"], (task, s)
+            every &= {k for k in range(4) if int(ep["entered"].sum()) >> k & 1}
+            starts += ep["subtask"][::FPS].tolist()
+        share = np.bincount(starts, minlength=4) / len(starts)
+        assert sum(share[k] >= 0.1 for k in every) >= 3, (task, every, share)
+        if task == "transfer": assert every == {0, 1, 2, 3}
+    env, ex = make_env("transfer", seed=1), Expert("transfer", seed=1)
+    for _ in range(MAX_STEPS["transfer"]):
+        stage = env.step_quiet(ex.act(env.observe()))
+        gym_stages.add(env._env.task.gym_reward(env.physics))
+        if stage == 4: break
+    assert 3 not in gym_stages and 4 in gym_stages          # gym-aloha's reward skips the hand-over the stages now keep
+
+
+def test_a_cube_dropped_on_the_open_left_gripper_is_not_a_transfer():
+    """gym-aloha scores any left-finger contact with the cube off the table as transferred; the stage needs the left
+    gripper closing on it (`GRIPPING`) with the right one clear."""
+    from advguide.sim import _Transfer
+    c = {"left": True, "right": False, "table": False}
+    cube = np.r_[0.0, 0.5, 0.2, 1, 0, 0, 0]
+    assert _Transfer.gym_staged(c) == 4
+    assert _Transfer.staged(c, cube, np.r_[0.2, 0.5, 0.2], left_grip=1.0) == 0      # lying on the open gripper
+    assert _Transfer.staged(c, cube, np.r_[0.2, 0.5, 0.2], left_grip=0.3) == 4      # gripped, right gripper 20 cm away
+    assert _Transfer.staged(c, cube, np.r_[0.0, 0.5, 0.22], left_grip=0.3) == 3     # right gripper still at the cube
