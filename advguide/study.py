@@ -17,7 +17,7 @@ __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_COND
            'diagnose', 'select_construction', 'oracle_advantage', 'regime_check', 'stage_data', 'critic_config',
            'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'stage_actors', 'n_trials_of', 'stage_trials',
            'ablation_rows', 'run_task', 'run_study', 'run_seed', 'seed_level', 'seed_table', 'pool_seeds',
-           'trial_findings', 'findings']
+           'trial_findings', 'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -75,7 +75,7 @@ class StudyConfig:
     vlm: str = "auto"  # VLM sub-task segments for R_prog: "auto" (when $ADVGUIDE_VLM_MODEL is set), "on", "off"
     vlm_frames: int = 6  # frames per camera the VLM sees of each episode
     horizons: tuple = (1, 3, 5, 10)  # Stage I horizon sweep of the n-step TD constructions (`horizon.csv`)
-    regime: str = "check"  # "check": stop before Stage III when `regime_check` misses a criterion; "report": record only
+    regime: str = "report"  # "report": record `regime_check`, run every task (findings judge only tasks in it); "check": stop
     seeds: tuple = (0, 1, 2)  # the pipeline seeds `make study` runs (one at a time: `make study SEED=k`)
     seed: int = 0  # the pipeline seed of one run: data, critics, actors and trial schedule (offsets of it)
 
@@ -181,7 +181,8 @@ def regime_check(task_outputs: dict,  # a run's outputs: "advantages" (chunk lab
         share = tab.subtask[tab.subtask >= 0].value_counts(normalize=True)
         wins = tab[tab.success.astype(bool)]
         if "entered" in wins:                                # bit k: the episode had frames with k sub-tasks completed
-            passed = wins.groupby("episode").entered.sum().map(lambda m: {k for k in range(m.bit_length()) if m >> k & 1})
+            mask = wins.groupby("episode").entered.sum().astype(np.int64)           # (summed as floats by `load_chunks`)
+            passed = mask.map(lambda m: {k for k in range(int(m).bit_length()) if int(m) >> k & 1})
         else: passed = wins.groupby("episode").subtask.agg(set)             # chunk labels only: a short sub-task may be missed
         every = set.intersection(*passed) if len(passed) else set()
         good = sorted(int(k) for k in every if share.get(k, 0) >= REGIME["share"])
@@ -487,8 +488,22 @@ def _separated(rq1: pd.DataFrame, diagnostic: str) -> bool:
     w = d.pivot_table(index=key, columns="advantage", values=["low", "high"], aggfunc="first")
     return bool(len(w) and (w["low"]["n-step TD"] > w["high"]["Q-V"]).all())
 
-def findings(res: dict, n_boot: int = 2000) -> pd.DataFrame:
+def regime_tasks(regime: pd.DataFrame) -> list:
+    "Tasks whose data met every regime criterion measured before Stage III, in every seed (not SFT Init's own trials)."
+    pre = regime[~regime.criterion.str.contains("(SFT Init trials)", regex=False)]
+    ok = pre.groupby("task", sort=False).ok.all()
+    return [t for t, v in ok.items() if v]
+
+def findings(res: dict, n_boot: int = 2000,
+             tasks=None,  # the tasks to judge on; None: those in the regime (`regime_tasks`), refused when there are none
+            ) -> pd.DataFrame:
     "The paper's findings with the simulation's numbers: the point-estimate `ordering` and whether each `holds` by the CI rule."
+    if tasks is None:
+        tasks = regime_tasks(res["regime"])
+        if not tasks:
+            raise ValueError("findings: no task met the regime before Stage III (res['regime']), so no finding can be judged; "
+                             "pass tasks=[...] to compute them anyway, as numbers outside the claims' regime")
+    res = {k: res[k][res[k].task.isin(tasks)] for k in ("rq1", "eta2", "ablation", "trials")}
     rq1, eta, ab = res["rq1"], res["eta2"], res["ablation"]
     trials = load_trials(res["trials"], conditions=STUDY_CONDITIONS)
     rows, both = [], rq1[rq1.critic.isin(["IQL", "SARSA", "ALOE"])]
@@ -514,4 +529,4 @@ def findings(res: dict, n_boot: int = 2000) -> pd.DataFrame:
             continue   # e.g. constant
         rows.append(dict(finding=name, kind="alignment (CI above zero)", simulation=f"τ = {a.tau:.2f} [{a.ci.low:.2f}, {a.ci.high:.2f}]",
                          ordering=bool(a.tau > 0), holds=bool(a.ci.low > 0)))
-    return pd.DataFrame(rows).astype({"ordering": bool, "holds": bool})
+    return pd.DataFrame(rows).astype({"ordering": bool, "holds": bool}).assign(tasks=", ".join(tasks))

@@ -185,13 +185,16 @@ def _seeds(seed: int, k: int) -> list[int]:
     "k child seeds of `seed`, one per bootstrap, so that no two intervals share resamples."
     return [int(s) for s in np.random.SeedSequence(seed).generate_state(k)]
 
-def _cell(metric, cond, task, x, strata, n_boot, level, seed) -> dict:
-    "One row of `trial_table`."
+def _cell(metric, cond, task, x, strata, n_boot, level, seed, groups=None) -> dict:
+    "One row of `trial_table`; `groups`: each trial's pipeline seed, for the seed-level interval."
     ci = bootstrap_mean(x, n_boot, level, strata=strata, seed=seed)
     k = int(x.sum()) if metric == "success" else np.nan
     w = wilson(k, len(x), level) if metric == "success" and strata is None else (np.nan, np.nan)
+    h = hierarchical_mean(x, groups, n_boot, level, seed=seed) if groups is not None else None
     return dict(metric=metric, condition=cond, task=task, n=len(x), k=k, mean=ci.stat, pct_low=ci.percentile[0], pct_high=ci.percentile[1],
-                bca_low=ci.bca[0], bca_high=ci.bca[1], wilson_low=w[0], wilson_high=w[1])
+                bca_low=ci.bca[0], bca_high=ci.bca[1], wilson_low=w[0], wilson_high=w[1],
+                n_seeds=1 if h is None else len(pd.unique(groups)), seed_low=np.nan if h is None else h.low,
+                seed_high=np.nan if h is None else h.high)
 
 # %% ../nbs/10_trials.ipynb #e5e3018e
 def trial_table(trials: pd.DataFrame,  # validated trial records (`load_trials`)
@@ -204,12 +207,16 @@ def trial_table(trials: pd.DataFrame,  # validated trial records (`load_trials`)
     metrics = [m for m in ("progress", "success") if m in trials.columns]
     conds, tasks = _order(trials.condition, CONDITIONS), _order(trials.task, TASKS)
     seeds, rows = iter(_seeds(seed, len(metrics) * len(conds) * (len(tasks) + 1))), []
+    by_seed = "seed" in trials.columns and trials.seed.nunique() > 1          # pooled pipeline seeds: add seed-level CIs
     for m, c in itertools.product(metrics, conds):
         d = trials[trials.condition == c]
         gone = [t for t in tasks if not (d.task == t).any()]
         if gone: raise ValueError(f"condition {c!r} has no trials on task {gone[0]!r}: the task Mean needs every task")
-        for t in tasks: rows.append(_cell(m, c, t, d.loc[d.task == t, m].to_numpy(float), None, n_boot, level, next(seeds)))
-        rows.append(_cell(m, c, "Mean", d[m].to_numpy(float), d.task.to_numpy(), n_boot, level, next(seeds)))
+        for t in tasks:
+            dt = d[d.task == t]
+            rows.append(_cell(m, c, t, dt[m].to_numpy(float), None, n_boot, level, next(seeds), dt.seed.to_numpy() if by_seed else None))
+        rows.append(_cell(m, c, "Mean", d[m].to_numpy(float), d.task.to_numpy(), n_boot, level, next(seeds),
+                          d.seed.to_numpy() if by_seed else None))
     return pd.DataFrame(rows)
 
 # %% ../nbs/10_trials.ipynb #4b5286d9

@@ -292,3 +292,32 @@ def test_ablation_eta2_has_its_own_axis():
     x = eta.collections[0].get_offsets()[:, 0]
     assert list(x) == [3, 4, 5]                                       # reference and calibrations, centred on their bar pairs
     assert "IQL n-step TD, Value" in [t.get_text() for t in eta.get_xticklabels()][3]
+
+
+def test_sim_renderings_of_pooled_seeds(tmp_path):
+    """`make study` pools its pipeline seeds into data/sim (a `seed` column): Table III draws seed-level intervals (seeds
+    resampled, then trials within each: wider than one seed's when the seeds disagree) and says so; the Stage I figure
+    and Table II give each seed its own column (issue 18)."""
+    src = fake_sim(tmp_path / "one")
+    two = {}
+    for n, f in src.items():
+        df = pd.read_csv(f)
+        other = df.assign(seed=1)
+        if n == "trials": other = other.assign(trial=other.trial + 1000, completed=(other.completed + 2).clip(upper=4))
+        if n == "trials":
+            ok = other.completed == 4
+            other = other.assign(success=ok, termination=np.where(ok, "success", "timeout"), failure=np.where(ok, "", "drop"))
+        two[n] = tmp_path / f"{n}.csv"
+        pd.concat([df.assign(seed=0), other], ignore_index=True).to_csv(two[n], index=False)
+    execute("table3_policy", tmp_path, trials_csv=str(two["trials"]), name="sim_table3_policy", n_boot=200)
+    execute("rq1_diagnostics", tmp_path, results_csv=str(two["rq1"]), name="sim_rq1_diagnostics")
+    execute("table2_eta2", tmp_path, pipeline_eta2=str(two["eta2"]), pipeline_name="sim_table2_eta2")
+    t = pd.read_csv(tmp_path / "sim_table3_policy.csv", index_col="Condition")
+    width = t["Task progress/transfer/high"] - t["Task progress/transfer/low"]
+    one = pd.read_csv(src["trials"]).assign(progress=lambda x: x.completed / x.n_subtasks)
+    assert (width > 0).all() and "two-level bootstrap intervals over the 2 pipeline seeds" in (tmp_path / "sim_table3_policy.tex").read_text()
+    m = pd.concat([one, one.assign(progress=(one.completed + 2).clip(upper=4) / 4)]).groupby(["condition", "task"]).progress.mean()
+    assert t.loc["Weight", "Task progress/transfer"] == pytest.approx(m.loc[("Weight", "transfer")], abs=1e-12)
+    cols = pd.read_csv(tmp_path / "sim_table2_eta2.csv", index_col="Calibration").columns.tolist()
+    assert cols == [f"{t} · seed {k}" for t in SIM_TASKS for k in (0, 1)] + ["Mean", "Paper"]
+    assert "2 pipeline seeds in its own column" in (tmp_path / "sim_rq1_diagnostics.tex").read_text()

@@ -72,7 +72,7 @@ def test_a_rerun_caches_every_stage_and_reports_the_made_times(study):
     made = lambda r: r["timings"].set_index("stage").loc[["data", "critics", "actors", "trials"]]
     np.testing.assert_allclose(made(again).made_s.to_numpy(), made(res).made_s.to_numpy())    # as made, not as cached
     assert (made(again).run_s < made(res).made_s).all()
-    assert len(findings(again, n_boot=200)) == 4 + 2 * len(TRIAL_FINDINGS) + 3
+    assert len(findings(again, n_boot=200, tasks=["transfer"])) == 4 + 2 * len(TRIAL_FINDINGS) + 3
 
 def test_resume_after_a_crash_in_stage_three(study):
     d, res, _ = study
@@ -86,7 +86,7 @@ def test_resume_after_a_crash_in_stage_three(study):
 
 def test_findings_follow_the_numbers(study):
     _, res, _ = study
-    f = findings(res, n_boot=200).set_index("finding")
+    f = findings(res, n_boot=200, tasks=["transfer"]).set_index("finding")
     assert len(f) == 4 + 2 * len(TRIAL_FINDINGS) + 3 and f.holds.dtype == bool and f.ordering.dtype == bool
     e = res["eta2"].groupby("calibration").eta2.mean()
     assert f.ordering["Value calibration has the lowest η²"] == (e.idxmin() == "Value")
@@ -94,6 +94,20 @@ def test_findings_follow_the_numbers(study):
     m = tr.groupby(["task", "condition"]).progress.mean().unstack()
     assert f.ordering["Weight > Filter in progress"] == bool((m.Weight > m.Filter).all())
     assert not f.holds[f.kind == "paired trials"].any()                               # 2 pairs per condition cannot pass the rule
+
+
+def test_findings_are_judged_only_on_tasks_in_the_regime(study):
+    """A task whose data missed the regime before Stage III cannot test the claims: `findings` leaves it out and says
+    which tasks it judged; with none left it refuses instead of judging the floor (issue 18)."""
+    _, res, _ = study
+    with pytest.raises(ValueError, match="no task met the regime"):
+        findings(res, n_boot=200)
+    pre = ~res["regime"].criterion.str.contains("(SFT Init trials)", regex=False)
+    met = {**res, "regime": res["regime"].assign(ok=res["regime"].ok | pre)}          # as if transfer had met it
+    f = findings(met, n_boot=200)
+    assert (f.tasks == "transfer").all() and len(f) == 4 + 2 * len(TRIAL_FINDINGS) + 3
+    post = {**res, "regime": res["regime"].assign(ok=pre)}                               # only SFT Init's own trials miss
+    assert (findings(post, n_boot=200).tasks == "transfer").all()                      # no Stage III outcome gates a task
 
 def synthetic(effects: dict, n: int = 80, seeds=(0, 1, 2), rs: int = 0) -> pd.DataFrame:
     "Paired records on two tasks and several seeds: success probability per condition (or per task), a shared difficulty."
@@ -258,3 +272,15 @@ def test_study_killed_during_a_stage_resumes_with_the_same_outputs(study):
     assert made and all(str(crit) in m for m in made), made                          # only the killed stage's missing parts
     for k in ("rq1", "eta2", "trials", "ablation"): pd.testing.assert_frame_equal(again[k], res[k])
     pd.testing.assert_frame_equal(again["advantages"], res["advantages"])
+
+
+def test_papermill_reads_every_parameter_of_the_study_notebook():
+    """`make study SEED=k` passes `seed` by papermill, which warned 'Passed unknown parameter: seed' because it could not
+    parse the parameter's comment (an '=' in it): every parameter must parse, or the study silently runs every seed."""
+    import nbformat
+    from papermill.translators import PythonTranslator
+    nb = nbformat.read("nbs/study/sim_study.ipynb", as_version=4)
+    cell = next(c for c in nb.cells if "parameters" in c.metadata.get("tags", []))
+    lines = [ln for ln in cell.source.splitlines() if ln.strip() and not ln.startswith("#")]
+    names = [p.name for p in PythonTranslator.inspect(cell)]
+    assert len(names) == len(lines) and "seed" in names, (names, lines)
