@@ -34,9 +34,11 @@ CALIBRATIONS = ("Raw", "Global", "Temporal", "Value")  # Table II rows: the cali
 CRITICS = ("IQL", "SARSA", "ALOE", "MC")  # the critics of Stage I, in the paper's order
 ADVANTAGES = ("Q-V", "n-step TD")  # the advantage constructions
 DIAGNOSTICS = ("R_int", "R_prog")  # the diagnostics figure's rows
-DIAGNOSTIC_LABELS = {"R_int": r"$R_{\mathrm{int}}$", "R_prog": r"$R_{\mathrm{prog}}$", "R_prog (VLM)": r"$R_{\mathrm{prog}}$, VLM segments",
+DIAGNOSTIC_LABELS = {"R_int": r"$R_{\mathrm{int}}$", "R_int (label)": r"$R_{\mathrm{int}}$ (majority)",
+                     "R_prog": r"$R_{\mathrm{prog}}$", "R_prog (VLM)": r"$R_{\mathrm{prog}}$, VLM segments",
                      "GT": "ground-truth AUC"}  # x labels of the rows (GT: a simulator's ground truth)
-UNIT_NAMES = {"R_int": "takeover events", "R_prog": "pairs", "R_prog (VLM)": "pairs", "GT": "units"}  # what a row's `units` count
+UNIT_NAMES = {"R_int": "takeover events", "R_int (label)": "takeovers", "R_prog": "pairs", "R_prog (VLM)": "pairs",
+              "GT": "units"}  # what a row's `units` count
 RED, GREEN = (255, 51, 51), (102, 255, 102)  # the paper's colours of the worse / better example of a pair (RGB)
 MARKERS = {"Q-V": "s", "n-step TD": "o"}  # marker per advantage construction in the diagnostics figure
 

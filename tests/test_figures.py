@@ -17,7 +17,8 @@ _spec = importlib.util.spec_from_file_location("ci_figures", ROOT / ".ci" / "fig
 runner = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(runner)  # .ci/figures.py: the same papermill settings as `make figures` (IPC kernel, its environment)
 SIM_TASKS = ("transfer", "insertion")
-SIM_CONDITIONS = (*CONDITIONS, *(c for c in ABLATIONS if c != "Weight"))
+SIM_CONDITIONS = (*CONDITIONS, *(c for c in ABLATIONS if c != "Weight"),
+                  "Weight · Oracle", "SFT-continued", "Weight · Screened")  # every condition the study writes
 
 def execute(notebook: str, out_dir: Path, **params) -> Path:
     "Run nbs/figures/<notebook>.ipynb under papermill (the venv's python3 kernel) with out_dir and `params`."
