@@ -147,7 +147,7 @@ class _Quiet:
         return self.gym_staged(self.contacts(physics))
     def get_reward(self, physics) -> int:
         "The sub-task stage 0-4 now, from contacts and object poses (see Sub-tasks)."
-        return self.staged(self.contacts(physics), physics.data.qpos[16:], ee_pose(physics, 1)[0], self.get_qpos(physics)[6])
+        return self.stage_of(self.contacts(physics), physics)
 
 class _Transfer(_Quiet, TransferCubeEndEffectorTask):
     CONTACTS = {"left": [("red_box", "vx300s_left/10_left_gripper_finger")],
@@ -162,16 +162,21 @@ class _Transfer(_Quiet, TransferCubeEndEffectorTask):
         if c["left"]: r = 3
         if c["left"] and not c["table"]: r = 4
         return r
+    def stage_of(self, c: dict, physics) -> int:
+        "`staged` from the physics, reading the grippers only while the left fingers touch the cube (the hot path)."
+        left = c["left"]
+        return self.staged(c, physics.data.qpos[16:], ee_pose(physics, 1)[0] if left else None,
+                           self.get_qpos(physics)[6] if left else None)
     @staticmethod
-    def staged(c: dict, objects: np.ndarray, right: np.ndarray, left_grip: float) -> int:
+    def staged(c: dict, objects: np.ndarray, right: np.ndarray | None, left_grip: float | None) -> int:
         "The transfer's sub-task stage from contacts, the cube's pose, the right gripper's position, the left's opening."
         z, air = objects[2], not c["table"]
-        held = air and z > HELD_OFF and left_grip < GRIPPING      # in the left fingers, not lying on the open gripper
-        d = objects[:3] - right
         r = 1 if c["right"] else 0
         if c["right"] and air and z > LIFT["transfer"]: r = 2
-        if c["left"] and held: r = 3
-        if c["left"] and held and not c["right"] and math.sqrt(d.dot(d)) > CLEAR: r = 4
+        if c["left"] and air and z > HELD_OFF and left_grip < GRIPPING:     # in the left fingers, not on the open gripper
+            r = 3
+            d = objects[:3] - right
+            if not c["right"] and math.sqrt(d.dot(d)) > CLEAR: r = 4
         return r
 
 _SOCKET = [f"socket-{i}" for i in range(1, 5)]
@@ -192,9 +197,10 @@ class _Insertion(_Quiet, InsertionEndEffectorTask):
         if c["peg_socket"] and free: r = 3
         if c["pin"]: r = 4
         return r
+    def stage_of(self, c: dict, physics) -> int: return self.staged(c, physics.data.qpos[16:])
     @staticmethod
-    def staged(c: dict, objects: np.ndarray, right: np.ndarray, left_grip: float) -> int:
-        "The insertion's sub-task stage from contacts and the peg's and socket's poses (`right`, `left_grip` unused)."
+    def staged(c: dict, objects: np.ndarray) -> int:
+        "The insertion's sub-task stage from contacts and the peg's and socket's poses."
         peg, sock = objects[0:3], objects[7:10]
         up = not c["peg_table"] and not c["socket_table"] and min(peg[2], sock[2]) > LIFT["insertion"]
         r = 1 if c["left"] and c["right"] else 0
