@@ -16,8 +16,9 @@ from .core import requires
 __all__ = ['CALIBRATIONS', 'CRITICS', 'ADVANTAGES', 'DIAGNOSTICS', 'DIAGNOSTIC_LABELS', 'UNIT_NAMES', 'RED', 'GREEN', 'MARKERS',
            'METRIC_GROUPS', 'ABLATIONS', 'ABLATION_KINDS', 'ABLATION_DIAGNOSTICS', 'REFERENCE', 'OVERVIEW',
            'config_name', 'palette', 'set_style', 'save_figure', 'bold_cells', 'to_latex', 'Table', 'save_csv',
-           'save_table', 'plot_table', 'table2', 'table3', 'with_column', 'reported_ranges', 'plot_rq1', 'strip',
-           'sample_strips', 'ablation_diagnostics', 'ablation_labels', 'plot_ablation', 'plot_overview', 'figures_root']
+           'save_table', 'plot_table', 'table2', 'per_seed_columns', 'table3', 'with_column', 'reported_ranges',
+           'plot_rq1', 'strip', 'sample_strips', 'ablation_diagnostics', 'ablation_labels', 'plot_ablation',
+           'plot_overview', 'figures_root']
 
 # %% ../nbs/11_figures.ipynb #38abee99r
 requires("notebooks", "matplotlib", "seaborn", user=__name__)
@@ -317,6 +318,16 @@ def table2(df: pd.DataFrame,  # η²: wide (calibration + one column per task [+
     out.index.name = "Calibration"
     out.columns.name = None
     return Table(out, "min", digits=3)
+
+# %% ../nbs/11_figures.ipynb #5e3d9a11
+def per_seed_columns(df: pd.DataFrame,  # tidy rows with `task` and, pooled over pipeline seeds, `seed`
+                    ) -> tuple[pd.DataFrame, int]:
+    "(`df` with each task and seed as a task 'task · seed k', tasks as given and seeds in order; the number of seeds)."
+    n = int(df.seed.nunique()) if "seed" in df.columns else 1
+    if n < 2: return df, n
+    order = {t: i for i, t in enumerate(dict.fromkeys(df.task))}
+    df = df.assign(_t=df.task.map(order)).sort_values(["_t", "seed"], kind="stable")
+    return df.assign(task=df.task + " · seed " + df.seed.astype(str)).drop(columns=["seed", "_t"]), n
 
 # %% ../nbs/11_figures.ipynb #d5fdeaed
 METRIC_GROUPS = {"progress": "Task progress", "success": "Task success"}  # Table III's column groups
