@@ -18,7 +18,8 @@ __all__ = ['MAPPINGS', 'sample_time', 'flow_path', 'flow_matching_loss', 'ActorC
            'time_embedding', 'VelocityNet', 'ActorData', 'Actor', 'actor_weights', 'weight_log', 'actor_update',
            'train_actor', 'toy_mixture', 'good_share', 'load_policy', 'frame_labels', 'chunk_mapping',
            'dataset_identity', 'PolicyBatches', 'policy_processors', 'policy_processor', 'processor_tokenizer',
-           'policy_losses', 'save_policy', 'train_policy', 'frame_samples', 'ActorPolicy', 'save_actor', 'load_actor']
+           'policy_losses', 'save_policy', 'train_policy', 'camera_keys', 'frame_samples', 'ActorPolicy', 'save_actor',
+           'load_actor']
 
 # %% ../nbs/09_actor.ipynb #6f7f4156r
 requires("train", "torch", user=__name__)
@@ -28,7 +29,7 @@ import torch
 import torch.nn as nn
 from fastcore.basics import patch
 from .core import array_fingerprint, atomic_dir, data_fingerprint, share, unwrap, wrap_ddp
-from .data import SOURCES, camera_features, check_roots, frame_vectors, read_frames
+from .data import SOURCES, DatasetError, camera_features, check_roots, frame_vectors, read_frames
 from .embed import ChunkFeatures, chunk_frames
 from .loop import SCHEDULE_FIELDS, check_settings, device_rank, train_loop
 from .weights import CONDITIONS, batch_weights
@@ -566,13 +567,28 @@ def _policy_update(policy, model, opt, sched, cfg, batches, preprocess, rows, pa
     log["loss"] = (num / den.to(num.device)).item()
     return log
 
+# %% ../nbs/09_actor.ipynb #c6ff9b96
+def camera_keys(root,  # a LeRobot dataset
+                cameras: tuple | None = None,  # camera names ("top") or features ("observation.images.top"); None: the first
+               ) -> list[str]:
+    "The image features of `cameras` in `root`, in the order given."
+    have = camera_features(root)
+    if cameras is None: return have[:1]
+    if isinstance(cameras, str) or not len(cameras):
+        raise ValueError(f"cameras: expected a non-empty tuple of camera names, got {cameras!r}")
+    keys = [c if c in have else f"observation.images.{c}" for c in cameras]
+    miss = [c for c, k in zip(cameras, keys) if k not in have]
+    if miss: raise DatasetError(f"{root}: no camera {miss} (its cameras: {have}); record them or name others with cameras=")
+    return keys
+
 # %% ../nbs/09_actor.ipynb #a09c6f0d
 def frame_samples(roots: list,  # the datasets of `table`, in its order
                   table: pd.DataFrame,  # their chunk table
-                  encoder,  # the camera encoder (the dataset's first camera)
+                  encoder,  # the camera encoder
                   horizon: int = 50,  # actions per sample
                   stride: int | None = None,  # a sample every `stride` frames; None: the rendered frames
                   state_columns: tuple = ("observation.state", "observation.ee_pose"),  # frame columns after the image
+                  cameras: tuple | None = None,  # cameras embedded side by side, in this order; None: the first one
                   ) -> tuple[ActorData, np.ndarray]:
     "Actor samples at frames of the datasets (observation, the next `horizon` actions), and the chunk-table row of each."
     check_roots(roots, table)
@@ -584,7 +600,7 @@ def frame_samples(roots: list,  # the datasets of `table`, in its order
         fr = read_frames(root, cols + (["rendered"] if stride is None else []))
         vec = frame_vectors(root, [*state_columns, "action"])
         sel = np.flatnonzero(fr["rendered"].astype(bool) if stride is None else fr["frame_index"] % stride == 0)
-        img = encoder.encode(chunk_frames(root, fr["index"][sel], camera_features(root)[0]))
+        img = np.concatenate([encoder.encode(chunk_frames(root, fr["index"][sel], c)) for c in camera_keys(root, cameras)], 1)
         last = pd.Series(np.arange(len(fr["index"]))).groupby(fr["episode_index"]).transform("max").to_numpy()
         steps = sel[:, None] + np.arange(horizon)
         mask.append(steps <= last[sel][:, None])
@@ -598,12 +614,21 @@ def frame_samples(roots: list,  # the datasets of `table`, in its order
 
 # %% ../nbs/09_actor.ipynb #d7c8b310
 class ActorPolicy:
-    "A compact actor as a `sim.rollout` policy: embed the camera image, add the state, sample an action chunk."
-    def __init__(self, actor: Actor, encoder, camera: str = "top",
+    "A compact actor as a `sim.rollout` policy: embed the camera images, add the state, sample an action chunk."
+    def __init__(self, actor: Actor, encoder,
+                 camera: str | tuple = "top",  # the camera, or cameras embedded side by side (as `frame_samples(cameras=)`)
                  k: int = 8,  # chunks sampled per query; their mean is executed (1: a single sample)
                  state_keys: tuple = ("qpos", "ee")):  # observation entries after the image embedding
         self.actor, self.encoder, self.camera, self.k, self.state_keys = actor.eval(), encoder, camera, k, state_keys
+        self.cameras = (camera,) if isinstance(camera, str) else tuple(camera)
+        if not self.cameras: raise ValueError("camera: expected a camera name or a non-empty tuple of them, got ()")
         self.reset(0)
+
+    def embed(self, obs: list) -> np.ndarray:
+        "(N, dim) image embeddings of observations `obs`: each camera's, side by side."
+        miss = [c for c in self.cameras if c not in obs[0]["images"]]
+        if miss: raise ValueError(f"the observation has no image of {miss} (it has {list(obs[0]['images'])}): render them")
+        return np.concatenate([self.encoder.encode(np.stack([o["images"][c] for o in obs])) for c in self.cameras], 1)
 
     def reset(self, seed: int | None = None):
         "Reseed the chunk sampling (at each episode's start)."
@@ -614,7 +639,7 @@ class ActorPolicy:
         threads = torch.get_num_threads()
         torch.set_num_threads(1)                 # one small batch: threads only cost here
         try:
-            img = self.encoder.encode(obs["images"][self.camera][None])
+            img = self.embed([obs])
             o = torch.as_tensor(np.concatenate([img[0], *(obs[k] for k in self.state_keys)]), dtype=torch.float32)[None]
             return self.actor.sample(o, self.k, self.gen)[0].mean(0).double().numpy()
         finally: torch.set_num_threads(threads)
@@ -645,7 +670,7 @@ def act_batch(self: ActorPolicy,
     threads = torch.get_num_threads()
     torch.set_num_threads(1)                     # the trials' worker processes use one core each
     try:
-        img = self.encoder.encode(np.stack([o["images"][self.camera] for o in obs]))
+        img = self.embed(obs)
         x = np.stack([np.concatenate([img[i], *(o[k] for k in self.state_keys)]) for i, o in enumerate(obs)])
         noise = torch.cat([torch.randn((self.k, self.actor.chunk, self.actor.act_dim), generator=p.gen) for p in policies])
         out = self.actor.sample(torch.as_tensor(x, dtype=torch.float32), self.k, noise=noise).mean(1).double().numpy()

@@ -15,7 +15,7 @@ from .core import requires
 
 # %% auto #0
 __all__ = ['policy_view', 'check_chunk', 'rollout', 'HoldPolicy', 'collect', 'features', 'write_dataset', 'load_sim',
-           'rollout_batch', 'run_trials']
+           'policy_cameras', 'rollout_batch', 'run_trials']
 
 # %% ../nbs/12b_rollout.ipynb #495821d1r
 requires("sim", "dm_control", user=__name__)
@@ -264,6 +264,13 @@ def _after(slot: _Slot, a, human: bool, source: str) -> bool:
     elif slot.prog.failure: slot.termination = "failure"
     return slot.termination != "timeout"
 
+# %% ../nbs/12b_rollout.ipynb #bbbcb175
+def policy_cameras(policy) -> tuple:
+    "The cameras a policy looks at: its `cameras`, else its `camera`, else ('top',)."
+    cams = getattr(policy, "cameras", None)
+    if cams: return tuple(cams)
+    return (policy.camera,) if isinstance(getattr(policy, "camera", None), str) else ("top",)
+
 # %% ../nbs/12b_rollout.ipynb #d2d47fe7
 def rollout_batch(task: str,  # "transfer" or "insertion"
                   policy,  # obs -> action chunk (H, 16); optional `reset(seed)`, optional `act_batch(obs, copies)`
@@ -275,13 +282,13 @@ def rollout_batch(task: str,  # "transfer" or "insertion"
                   max_steps: int | None = None,  # timeout, steps (default `MAX_STEPS[task]`)
                   privileged: bool | None = None,  # give the policy `objects` and `stage` (default: if it is an Expert)
                   source: str | None = None,  # data source label; default 'takeover' with an operator, else 'rollout'
-                  cameras: tuple | None = None,  # cameras to render; default the policy's `camera`, else ("top",)
+                  cameras: tuple | None = None,  # cameras to render; default the policy's `cameras` (or `camera`), else ("top",)
                  ) -> list[dict]:
     "Outcomes of one episode per seed (in `seeds`' order), stepped `batch` at a time with one policy call per step."
     check_task(task)
     if batch < 1: raise ValueError(f"batch must be >= 1, got {batch}")
     privileged, source = _episode_settings(policy, operator, execute, privileged, source)
-    cameras = cameras or ((policy.camera,) if isinstance(getattr(policy, "camera", None), str) else ("top",))
+    cameras = cameras or policy_cameras(policy)
     seeds = [int(s) for s in seeds]
     envs = [make_env(task, seed=s, cameras=cameras) for s in seeds[:batch]]
     T = max_steps or MAX_STEPS[task]
@@ -339,7 +346,7 @@ def run_trials(policy,  # obs -> action chunk (H, 16); optional `reset(seed)`, o
     sched = _schedule(schedule)
     if not len(sched): raise ValueError("schedule: no initial conditions")
     if batch is None:
-        env = make_env(task)
+        env = make_env(task, cameras=policy_cameras(policy))
         eps = [rollout(env, policy, seed=int(s), operator=operator, **kw) for s in sched.init_id]
     else: eps = rollout_batch(task, policy, sched.init_id, batch, operator=operator, **kw)
     rows = [{"task": task, "condition": condition, "trial": i + 1, **r.to_dict(), **_record(ep)}

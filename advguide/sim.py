@@ -236,6 +236,9 @@ class AlohaEE(gym.Env):
         self.cameras, self.image_size = tuple(cameras), tuple(image_size)
         self.max_steps, self.default_seed = max_steps or MAX_STEPS[task], seed
         self.physics = _physics(task)
+        scene = [self.physics.model.id2name(i, "camera") for i in range(self.physics.model.ncam)]
+        if isinstance(cameras, str) or [c for c in self.cameras if c not in scene]:
+            raise ValueError(f"cameras: {cameras!r} are not all cameras of the ALOHA scene; it has {scene}")
         task_cls = _Transfer if task == "transfer" else _Insertion
         self._env = control.Environment(self.physics, task_cls(), float("inf"),
                                         control_timestep=DT, n_sub_steps=None, flat_observation=False)

@@ -13,11 +13,11 @@ from .core import requires
 
 # %% auto #0
 __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS',
-           'REGIME', 'SEED_FILES', 'TRIAL_FINDINGS', 'StudyConfig', 'tiny_study', 'seeds', 'stage_key', 'stage_path',
-           'diagnose', 'select_construction', 'oracle_advantage', 'regime_check', 'stage_data', 'critic_config',
-           'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'stage_actors', 'n_trials_of', 'stage_trials',
-           'ablation_rows', 'run_task', 'run_study', 'run_seed', 'seed_level', 'seed_table', 'pool_seeds',
-           'trial_findings', 'regime_tasks', 'findings']
+           'REGIME', 'SEED_FILES', 'TRIAL_FINDINGS', 'StudyConfig', 'tiny_study', 'task_config', 'seeds', 'stage_key',
+           'stage_path', 'diagnose', 'select_construction', 'oracle_advantage', 'regime_check', 'stage_data',
+           'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'stage_actors', 'n_trials_of',
+           'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'run_seed', 'seed_level', 'seed_table',
+           'pool_seeds', 'trial_findings', 'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -58,6 +58,8 @@ class StudyConfig:
     image_every: int = 10  # frames between camera renders (= policy re-queries); images are held in between
     execute: int = 10  # actions executed from each 50-step chunk before the policy is queried again
     pixels: int = 8  # coarse-pixel resolution of the camera embedding (`BlobEncoder`, policy and critics)
+    cameras: tuple = ("top",)  # the cameras every task's data records and its policy and critics see
+    task_cameras: tuple = ()  # (task, cameras) pairs overriding `cameras` for a task, e.g. wrist cameras for one task
     sample_stride: int = 5  # actor training samples: every this many frames
     patience: float = 3.0  # operator: seconds without sub-task progress before taking over
     n: int = 3  # n-step TD horizon, chunks (episodes last 4-12 s: the paper's 10 chunks would span them)
@@ -86,6 +88,19 @@ def tiny_study(**kw) -> StudyConfig:
                                  actor_hidden=32, actor_layers=2, n_boot=200, workers=1, vlm="off", regime="report",
                                  horizons=(1, 3)), **kw})
 
+# %% ../nbs/13_study.ipynb #0b8a0e7d
+def task_config(cfg: StudyConfig, task: str) -> StudyConfig:
+    "`cfg` as the stages of `task` see it: `cameras` are the task's own (`task_cameras`), which is then cleared."
+    pairs = cfg.task_cameras
+    pair = lambda p: isinstance(p, (tuple, list)) and len(p) == 2 and isinstance(p[1], (tuple, list)) and len(p[1]) > 0
+    bad = [p for p in pairs if not (pair(p) and all(isinstance(c, str) for c in p[1]))]
+    if bad or isinstance(pairs, (str, dict)):
+        raise ValueError(f"task_cameras: expected (task, cameras) pairs such as (('insertion', ('top', 'left_wrist')),), "
+                         f"got {bad or pairs!r}")
+    for t, _ in pairs: sim.check_task(t)
+    own = {t: tuple(c) for t, c in pairs}
+    return replace(cfg, cameras=own.get(task, tuple(cfg.cameras)), task_cameras=())
+
 # %% ../nbs/13_study.ipynb #ee813fd6
 SEEDS = {"demo": 0, "rollout": 10_000, "takeover": 20_000, "trial": 100_000}  # seed offsets of the initial conditions
 
@@ -94,14 +109,15 @@ def seeds(cfg: StudyConfig, kind: str, n: int) -> np.ndarray:
     return SEEDS[kind] + cfg.seed * 1_000 + np.arange(n)
 
 STAGES = {  # stage -> (the settings it depends on, the stages it is made from)
-    "demo": (("n_demo", "image_every", "seed"), ()),
+    "demo": (("n_demo", "image_every", "cameras", "seed"), ()),
     "sft": (("pixels", "sample_stride", "sft_updates", "actor_batch", "actor_hidden", "actor_layers", "seed"), ("demo",)),
-    "rollout": (("n_rollout", "image_every", "execute", "seed"), ("sft",)),
-    "takeover": (("n_takeover", "patience", "image_every", "execute", "seed"), ("sft",)),
+    "rollout": (("n_rollout", "image_every", "cameras", "execute", "seed"), ("sft",)),
+    "takeover": (("n_takeover", "patience", "image_every", "cameras", "execute", "seed"), ("sft",)),
     "critics": (("pixels", "gamma", "critic_updates", "critic_batch", "critic_hidden", "seed"), ("demo", "rollout", "takeover", "sft")),
     "actors": (("n", "gamma", "pixels", "sample_stride", "post_updates", "actor_batch", "actor_hidden", "actor_layers", "seed"), ("critics",)),
-    "trials": (("n_trials", "n_trials_other", "image_every", "execute", "pixels", "trial_batch", "seed"), ("actors",))}
-UNCACHED = ("tasks", "n_boot", "workers", "vlm", "vlm_frames", "horizons", "regime", "seeds")  # settings no cached stage depends on
+    "trials": (("n_trials", "n_trials_other", "image_every", "cameras", "execute", "pixels", "trial_batch", "seed"), ("actors",))}
+UNCACHED = ("tasks", "n_boot", "workers", "vlm", "vlm_frames", "horizons", "regime", "seeds",  # settings no cached stage depends on
+            "task_cameras")                                                 # (`task_config` resolves it into `cameras` per task)
 READS = {"sft": ("demo",), "critics": ("demo", "rollout", "takeover"), "actors": ("demo", "rollout", "takeover")}  # datasets read
 
 def stage_key(cfg: StudyConfig, stage: str, data: dict | None = None) -> str:  # data: dataset stage -> its `data_fingerprint`
@@ -205,7 +221,7 @@ def _collect(task, cfg, kind, n, policy=None):
     "Episodes of one source."
     op = expert.Operator(task, patience=cfg.patience, seed=cfg.seed) if kind == "takeover" else None
     return rollout.collect(task, seeds(cfg, kind, n), source=kind, policy=policy, operator=op, image_every=cfg.image_every,
-                       execute=cfg.execute if kind != "demo" else None)
+                       cameras=cfg.cameras, execute=cfg.execute if kind != "demo" else None)
 
 def _actor_cfg(cfg: StudyConfig, condition: str = "sft", updates: int | None = None) -> ActorConfig:
     return ActorConfig(condition=condition, hidden=cfg.actor_hidden, n_layers=cfg.actor_layers, batch_size=cfg.actor_batch,
@@ -218,10 +234,10 @@ def stage_data(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[list
     demo = cached(stage_path(work, cfg, "demo"), lambda p: rollout.write_dataset(p, _collect(task, cfg, "demo", cfg.n_demo)), log)
     def sft(p):
         t = rollout.load_sim(demo)
-        data, _ = frame_samples([demo], t, enc, stride=cfg.sample_stride)
+        data, _ = frame_samples([demo], t, enc, stride=cfg.sample_stride, cameras=cfg.cameras)
         save_actor(train_actor(data, _actor_cfg(cfg), progress=False)[0], p)
     actor = load_actor(cached(stage_path(work, cfg, "sft", ".pt", [demo]), sft, log))
-    pol = ActorPolicy(actor, enc)
+    pol = ActorPolicy(actor, enc, camera=cfg.cameras)
     roll, take = (cached(stage_path(work, cfg, k, "", [demo]), lambda p, k=k: rollout.write_dataset(p, _collect(task, cfg, k, n, pol)), log)
                   for k, n in (("rollout", cfg.n_rollout), ("takeover", cfg.n_takeover)))
     return [demo, roll, take], actor
@@ -277,7 +293,8 @@ def actor_file(condition: str, screened: tuple = REFERENCE) -> str:
 def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, adv, outs, sft: Actor, log=print,
                  screened: tuple = REFERENCE) -> dict:  # screened: the screening's (critic, advantage, rule)
     "Paths of the trained actors of every condition (cached); the screened condition reuses the reference's when they agree."
-    samples = functools.cache(lambda: frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride))  # only if one is made
+    samples = functools.cache(lambda: frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride,
+                                                    cameras=cfg.cameras))   # only if one is made
     paths = {"SFT Init": stage_path(work, cfg, "sft", ".pt", roots)}
     for cond in STUDY_CONDITIONS[1:]:
         if cond == SCREENED and tuple(screened) == REFERENCE:
@@ -297,7 +314,7 @@ def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, ad
 def _trial_block(args) -> pd.DataFrame:
     "Trials of one actor on a block of seeds (a worker process)."
     task, cond, path, block, cfg = args
-    pol = ActorPolicy(load_actor(Path(path)), BlobEncoder(cfg["pixels"]))          # it queries the actor on one torch thread
+    pol = ActorPolicy(load_actor(Path(path)), BlobEncoder(cfg["pixels"]), camera=tuple(cfg["cameras"]))  # on one torch thread
     records = rollout.run_trials(pol, task, block, condition=cond, image_every=cfg["image_every"], execute=cfg["execute"],
                                  batch=cfg["trial_batch"])                    # batched: float rounding only (12b_rollout)
     return load_trials(records, conditions=STUDY_CONDITIONS)
@@ -352,7 +369,7 @@ def _values(outs: dict) -> pd.DataFrame:
 
 def run_task(task: str, cfg: StudyConfig, work_dir, log=print) -> dict:
     "Every stage of one task (cached under `work_dir/task`); returns its output frames."
-    w, times = Path(work_dir) / task, []
+    cfg, w, times = task_config(cfg, task), Path(work_dir) / task, []
     timer = lambda stage, made=None: stage_timer(times, task, stage, made, log, of=5)       # data, critics, diagnostics, actors, trials
     with timer("data"):
         roots, sft = stage_data(task, cfg, w, log)
