@@ -64,6 +64,5 @@ figures: $(STAMP)
 .PHONY: study
 SEED ?=
 study: $(STAMP)
-	MUJOCO_GL=egl PYTHONWARNINGS="ignore:IProgress not found" $(VENV)/bin/papermill nbs/study/sim_study.ipynb data/sim/sim_study$(if $(SEED),-seed-$(SEED)).ipynb --cwd . \
-		-p out_dir data/sim -p work_dir data/sim/_work $(if $(SEED),-p seed $(SEED))
+	MUJOCO_GL=egl PYTHONWARNINGS="ignore:IProgress not found" $(VENV)/bin/python .ci/study.py $(if $(SEED),--seed $(SEED))
 	$(VENV)/bin/python .ci/figures.py --sim-only

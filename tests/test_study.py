@@ -303,3 +303,19 @@ def test_task_cameras_reach_the_data_the_policy_and_the_trials(tmp_path):
     assert n_obs == 2 * enc.dim + 14 + 14                                                  # two embeddings, joints, ee poses
     tr = rollout.run_trials(ActorPolicy(sft, enc, camera=cfg.cameras), "transfer", [0], image_every=10, max_steps=30, batch=2)
     assert len(tr) == 1 and tr.steps.iloc[0] == 30
+
+def test_make_study_runner_passes_only_the_notebooks_parameters():
+    """`make study SEED=k` runs .ci/study.py (papermill on an IPC kernel, the log streamed): every parameter it passes
+    is one the study notebook declares, and seed k's executed copy is data/sim/sim_study-seed-k.ipynb."""
+    import nbformat
+    from papermill.translators import PythonTranslator
+    cell = next(c for c in nbformat.read("nbs/study/sim_study.ipynb", as_version=4).cells if "parameters" in c.metadata.get("tags", []))
+    declared = {p.name for p in PythonTranslator.inspect(cell)}
+    run = lambda *a: subprocess.run([sys.executable, ".ci/study.py", "--dry-run", *a], capture_output=True, text=True)
+    one = run("--seed", "1")
+    assert one.returncode == 0, one.stderr
+    params = eval(one.stdout.split(" ", 1)[1].rsplit(" -> ", 1)[0])
+    assert set(params) <= declared and params["seed"] == 1 and params["work_dir"] == "data/sim/_work", params
+    assert one.stdout.strip().endswith("data/sim/sim_study-seed-1.ipynb")
+    assert "seed" not in eval(run().stdout.split(" ", 1)[1].rsplit(" -> ", 1)[0])            # every seed left
+    assert run("--seed", "-1").returncode != 0

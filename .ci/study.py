@@ -1,0 +1,37 @@
+"""Run the simulated study notebook as `make study` does: papermill on a local IPC kernel, the stages' log streamed.
+
+    python .ci/study.py            # every pipeline seed of StudyConfig.seeds left to run, then pool (data/sim/sim_study.ipynb)
+    python .ci/study.py --seed 1   # pipeline seed 1 alone, then pool the seeds done so far (data/sim/sim_study-seed-1.ipynb)
+    python .ci/study.py --dry-run  # print the papermill run, execute nothing
+
+The executed copy goes to data/sim/ (or --out-dir); the cached stages to <out-dir>/_work, so an interrupted run resumes."""
+import argparse, os, sys
+from pathlib import Path
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figures import KERNEL_ENV, ROOT, kernel_config  # noqa: E402  (the figures runner's kernel settings)
+
+NB = ROOT / "nbs" / "study" / "sim_study.ipynb"
+
+def plan(seed, out_dir: Path) -> tuple[dict, Path]:
+    "The study notebook's parameters and its executed copy's path."
+    params = {"out_dir": str(out_dir), "work_dir": str(out_dir / "_work")} | ({} if seed is None else {"seed": seed})
+    return params, out_dir / ("sim_study.ipynb" if seed is None else f"sim_study-seed-{seed}.ipynb")
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap.add_argument("--seed", type=int, help="the one pipeline seed to run (make study SEED=k); default every seed left")
+    ap.add_argument("--out-dir", type=Path, default=Path("data/sim"), help="outputs (default data/sim, relative to the repository)")
+    ap.add_argument("--dry-run", action="store_true", help="print the run and exit")
+    a = ap.parse_args(argv)
+    if a.seed is not None and a.seed < 0: ap.error(f"--seed {a.seed}: a pipeline seed is a whole number >= 0")
+    params, out = plan(a.seed, a.out_dir)
+    print(f"{NB.relative_to(ROOT)} {params} -> {out}", flush=True)
+    if a.dry_run: return
+    import papermill as pm
+    os.environ["PATH"] = str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")
+    for k, v in KERNEL_ENV.items(): os.environ.setdefault(k, v)
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    pm.execute_notebook(str(NB), str(ROOT / out), parameters=params, kernel_name="python3", cwd=str(ROOT), progress_bar=False,
+                        log_output=True, config=kernel_config())
+
+if __name__ == "__main__": main()
