@@ -16,9 +16,9 @@ from .core import requires
 __all__ = ['CALIBRATIONS', 'CRITICS', 'ADVANTAGES', 'DIAGNOSTICS', 'DIAGNOSTIC_LABELS', 'UNIT_NAMES', 'RED', 'GREEN', 'MARKERS',
            'METRIC_GROUPS', 'ABLATIONS', 'ABLATION_KINDS', 'ABLATION_DIAGNOSTICS', 'REFERENCE', 'OVERVIEW',
            'config_name', 'palette', 'set_style', 'save_figure', 'bold_cells', 'to_latex', 'Table', 'save_csv',
-           'save_table', 'plot_table', 'table2', 'per_seed_columns', 'table3', 'with_column', 'reported_ranges',
-           'plot_rq1', 'strip', 'sample_strips', 'ablation_diagnostics', 'ablation_labels', 'plot_ablation',
-           'plot_overview', 'figures_root']
+           'save_table', 'plot_table', 'table2', 'per_seed_columns', 'trial_intervals', 'interval_text', 'table3',
+           'with_column', 'reported_ranges', 'plot_rq1', 'strip', 'sample_strips', 'ablation_diagnostics',
+           'ablation_labels', 'plot_ablation', 'plot_overview', 'figures_root']
 
 # %% ../nbs/11_figures.ipynb #38abee99r
 requires("notebooks", "matplotlib", "seaborn", user=__name__)
@@ -328,6 +328,26 @@ def per_seed_columns(df: pd.DataFrame,  # tidy rows with `task` and, pooled over
     order = {t: i for i, t in enumerate(dict.fromkeys(df.task))}
     df = df.assign(_t=df.task.map(order)).sort_values(["_t", "seed"], kind="stable")
     return df.assign(task=df.task + " · seed " + df.seed.astype(str)).drop(columns=["seed", "_t"]), n
+
+# %% ../nbs/11_figures.ipynb #f1342f7d
+def trial_intervals(cells: pd.DataFrame,  # `trial_table` cells (wilson_*, bca_*, n_seeds, and seed_* when pooled)
+                   ) -> tuple[pd.DataFrame, int]:
+    "(`cells` with `low` / `high`: seed-level when the trials pool several seeds, else Wilson per task's success, BCa else; n_seeds)."
+    wil = (cells.task != "Mean") & (cells.metric == "success")
+    cells = cells.assign(low=np.where(wil, cells.wilson_low, cells.bca_low), high=np.where(wil, cells.wilson_high, cells.bca_high))
+    n_seeds = int(cells.n_seeds.max()) if "n_seeds" in cells else 1
+    if n_seeds > 1: cells = cells.assign(low=cells.seed_low, high=cells.seed_high)
+    return cells, n_seeds
+
+def interval_text(n_seeds: int,  # pipeline seeds the trials pool
+                  n_boot: int, level: float,
+                  single: str,  # the caption's words for one seed's intervals
+                 ) -> str:
+    "A caption's words for the intervals of `trial_intervals`."
+    if n_seeds < 2: return single
+    return (rf"{level:.0%} two-level bootstrap intervals over the {n_seeds} pipeline seeds and the trials within each "
+            rf"(seeds resampled, then trials within each drawn seed; {n_boot:,} resamples; with {n_seeds} seeds the seed "
+            r"level is coarse)")
 
 # %% ../nbs/11_figures.ipynb #d5fdeaed
 METRIC_GROUPS = {"progress": "Task progress", "success": "Task success"}  # Table III's column groups
