@@ -319,3 +319,15 @@ def test_make_study_runner_passes_only_the_notebooks_parameters():
     assert one.stdout.strip().endswith("data/sim/sim_study-seed-1.ipynb")
     assert "seed" not in eval(run().stdout.split(" ", 1)[1].rsplit(" -> ", 1)[0])            # every seed left
     assert run("--seed", "-1").returncode != 0
+
+def test_committed_pooled_outputs_are_the_committed_seeds_pooled(tmp_path):
+    """data/sim/*.csv (what `make figures` renders) are exactly `pool_seeds` of the committed data/sim/seed-k/ folders:
+    no pooled file left from an older seed set or run."""
+    src = Path("data/sim")
+    seeds = sorted(src.glob("seed-*"))
+    if not seeds: pytest.skip("no committed study seeds")
+    for s in seeds: shutil.copytree(s, tmp_path / s.name)
+    pool_seeds(tmp_path)
+    for f in sorted(tmp_path.glob("*.csv")):
+        pd.testing.assert_frame_equal(pd.read_csv(f), pd.read_csv(src / f.name), obj=f.name)
+    assert {p.name for p in src.glob("sim_study-seed-*.ipynb")} == {f"sim_study-{s.name}.ipynb" for s in seeds}
