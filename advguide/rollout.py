@@ -283,6 +283,7 @@ def rollout_batch(task: str,  # "transfer" or "insertion"
                   privileged: bool | None = None,  # give the policy `objects` and `stage` (default: if it is an Expert)
                   source: str | None = None,  # data source label; default 'takeover' with an operator, else 'rollout'
                   cameras: tuple | None = None,  # cameras to render; default the policy's `cameras` (or `camera`), else ("top",)
+                  image_size: tuple = (48, 64),  # (height, width) of rendered images
                  ) -> list[dict]:
     "Outcomes of one episode per seed (in `seeds`' order), stepped `batch` at a time with one policy call per step."
     check_task(task)
@@ -290,7 +291,7 @@ def rollout_batch(task: str,  # "transfer" or "insertion"
     privileged, source = _episode_settings(policy, operator, execute, privileged, source)
     cameras = cameras or policy_cameras(policy)
     seeds = [int(s) for s in seeds]
-    envs = [make_env(task, seed=s, cameras=cameras) for s in seeds[:batch]]
+    envs = [make_env(task, seed=s, cameras=cameras, image_size=image_size) for s in seeds[:batch]]
     T = max_steps or MAX_STEPS[task]
     todo, out = iter(enumerate(seeds)), [None] * len(seeds)
     slots = [_Slot(e, policy, operator, s, i) for e, (i, s) in zip(envs, todo)]
@@ -337,6 +338,7 @@ def run_trials(policy,  # obs -> action chunk (H, 16); optional `reset(seed)`, o
                condition: str = "SFT Init",  # the condition name recorded
                operator: Operator | None = None,  # evaluate with a simulated operator (normally None)
                batch: int | None = None,  # trials in lockstep (`rollout_batch`); None: one `rollout` after another
+               image_size: tuple = (48, 64),  # (height, width) of the images the policy sees
                **kw,  # more `rollout` arguments (execute, image_every, max_steps, privileged)
               ) -> pd.DataFrame:
     "Closed-loop trials of `policy` on `task`, one per initial condition: trial records (validate with `load_trials`)."
@@ -346,9 +348,9 @@ def run_trials(policy,  # obs -> action chunk (H, 16); optional `reset(seed)`, o
     sched = _schedule(schedule)
     if not len(sched): raise ValueError("schedule: no initial conditions")
     if batch is None:
-        env = make_env(task, cameras=policy_cameras(policy))
+        env = make_env(task, cameras=policy_cameras(policy), image_size=image_size)
         eps = [rollout(env, policy, seed=int(s), operator=operator, **kw) for s in sched.init_id]
-    else: eps = rollout_batch(task, policy, sched.init_id, batch, operator=operator, **kw)
+    else: eps = rollout_batch(task, policy, sched.init_id, batch, operator=operator, image_size=image_size, **kw)
     rows = [{"task": task, "condition": condition, "trial": i + 1, **r.to_dict(), **_record(ep)}
             for (i, r), ep in zip(sched.iterrows(), eps)]
     df = pd.DataFrame(rows)

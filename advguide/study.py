@@ -13,11 +13,11 @@ from .core import requires
 
 # %% auto #0
 __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS',
-           'REGIME', 'SEED_FILES', 'TRIAL_FINDINGS', 'StudyConfig', 'tiny_study', 'task_config', 'seeds', 'stage_key',
-           'stage_path', 'diagnose', 'select_construction', 'oracle_advantage', 'regime_check', 'stage_data',
-           'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'stage_actors', 'n_trials_of',
-           'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'run_seed', 'seed_level', 'seed_table',
-           'pool_seeds', 'trial_findings', 'regime_tasks', 'findings']
+           'TASK_SETTINGS', 'REGIME', 'SEED_FILES', 'TRIAL_FINDINGS', 'StudyConfig', 'tiny_study', 'seeds', 'stage_key',
+           'stage_path', 'task_config', 'diagnose', 'select_construction', 'oracle_advantage', 'regime_check',
+           'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'stage_actors',
+           'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'run_seed', 'seed_level',
+           'seed_table', 'pool_seeds', 'trial_findings', 'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -58,8 +58,9 @@ class StudyConfig:
     image_every: int = 10  # frames between camera renders (= policy re-queries); images are held in between
     execute: int = 10  # actions executed from each 50-step chunk before the policy is queried again
     pixels: int = 8  # coarse-pixel resolution of the camera embedding (`BlobEncoder`, policy and critics)
-    cameras: tuple = ("top",)  # the cameras every task's data records and its policy and critics see
-    task_cameras: tuple = ()  # (task, cameras) pairs overriding `cameras` for a task, e.g. wrist cameras for one task
+    cameras: tuple = ("top",)  # the cameras the data record and the policy and critics see
+    image_size: tuple = (48, 64)  # (height, width) of every rendered camera image
+    task_settings: tuple = ()  # (task, {setting: value}) pairs: a task's own stage settings (`task_config`)
     sample_stride: int = 5  # actor training samples: every this many frames
     patience: float = 3.0  # operator: seconds without sub-task progress before taking over
     n: int = 3  # n-step TD horizon, chunks (episodes last 4-12 s: the paper's 10 chunks would span them)
@@ -88,19 +89,6 @@ def tiny_study(**kw) -> StudyConfig:
                                  actor_hidden=32, actor_layers=2, n_boot=200, workers=1, vlm="off", regime="report",
                                  horizons=(1, 3)), **kw})
 
-# %% ../nbs/13_study.ipynb #0b8a0e7d
-def task_config(cfg: StudyConfig, task: str) -> StudyConfig:
-    "`cfg` as the stages of `task` see it: `cameras` are the task's own (`task_cameras`), which is then cleared."
-    pairs = cfg.task_cameras
-    pair = lambda p: isinstance(p, (tuple, list)) and len(p) == 2 and isinstance(p[1], (tuple, list)) and len(p[1]) > 0
-    bad = [p for p in pairs if not (pair(p) and all(isinstance(c, str) for c in p[1]))]
-    if bad or isinstance(pairs, (str, dict)):
-        raise ValueError(f"task_cameras: expected (task, cameras) pairs such as (('insertion', ('top', 'left_wrist')),), "
-                         f"got {bad or pairs!r}")
-    for t, _ in pairs: sim.check_task(t)
-    own = {t: tuple(c) for t, c in pairs}
-    return replace(cfg, cameras=own.get(task, tuple(cfg.cameras)), task_cameras=())
-
 # %% ../nbs/13_study.ipynb #ee813fd6
 SEEDS = {"demo": 0, "rollout": 10_000, "takeover": 20_000, "trial": 100_000}  # seed offsets of the initial conditions
 
@@ -109,15 +97,16 @@ def seeds(cfg: StudyConfig, kind: str, n: int) -> np.ndarray:
     return SEEDS[kind] + cfg.seed * 1_000 + np.arange(n)
 
 STAGES = {  # stage -> (the settings it depends on, the stages it is made from)
-    "demo": (("n_demo", "image_every", "cameras", "seed"), ()),
+    "demo": (("n_demo", "image_every", "cameras", "image_size", "seed"), ()),
     "sft": (("pixels", "sample_stride", "sft_updates", "actor_batch", "actor_hidden", "actor_layers", "seed"), ("demo",)),
-    "rollout": (("n_rollout", "image_every", "cameras", "execute", "seed"), ("sft",)),
-    "takeover": (("n_takeover", "patience", "image_every", "cameras", "execute", "seed"), ("sft",)),
+    "rollout": (("n_rollout", "image_every", "cameras", "image_size", "execute", "seed"), ("sft",)),
+    "takeover": (("n_takeover", "patience", "image_every", "cameras", "image_size", "execute", "seed"), ("sft",)),
     "critics": (("pixels", "gamma", "critic_updates", "critic_batch", "critic_hidden", "seed"), ("demo", "rollout", "takeover", "sft")),
     "actors": (("n", "gamma", "pixels", "sample_stride", "post_updates", "actor_batch", "actor_hidden", "actor_layers", "seed"), ("critics",)),
-    "trials": (("n_trials", "n_trials_other", "image_every", "cameras", "execute", "pixels", "trial_batch", "seed"), ("actors",))}
+    "trials": (("n_trials", "n_trials_other", "image_every", "cameras", "image_size", "execute", "pixels", "trial_batch", "seed"),
+               ("actors",))}
 UNCACHED = ("tasks", "n_boot", "workers", "vlm", "vlm_frames", "horizons", "regime", "seeds",  # settings no cached stage depends on
-            "task_cameras")                                                 # (`task_config` resolves it into `cameras` per task)
+            "task_settings")                                                # (`task_config` resolves it into each task's settings)
 READS = {"sft": ("demo",), "critics": ("demo", "rollout", "takeover"), "actors": ("demo", "rollout", "takeover")}  # datasets read
 
 def stage_key(cfg: StudyConfig, stage: str, data: dict | None = None) -> str:  # data: dataset stage -> its `data_fingerprint`
@@ -132,6 +121,22 @@ def stage_path(work: Path, cfg: StudyConfig, stage: str, suffix: str = "", data=
     "Where `stage` is cached under a task's work folder: `<stage>-<key><suffix>`; `data`: the dataset roots made so far or their fingerprints."
     fp = data if isinstance(data, dict) or data is None else dict(zip(("demo", "rollout", "takeover"), map(data_fingerprint, data)))
     return Path(work) / f"{stage}-{stage_key(cfg, stage, fp)}{suffix}"
+
+# %% ../nbs/13_study.ipynb #1685d706
+TASK_SETTINGS = sorted({f for fields, _ in STAGES.values() for f in fields} - {"seed"})  # what `task_settings` may set
+
+def task_config(cfg: StudyConfig, task: str) -> StudyConfig:
+    "`cfg` as the stages of `task` see it: the task's own `task_settings` applied, and then cleared."
+    own, pairs = {}, cfg.task_settings
+    for p in ([pairs] if isinstance(pairs, (str, dict)) else pairs):
+        if not (isinstance(p, (tuple, list)) and len(p) == 2 and isinstance(p[1], dict)):
+            raise ValueError("task_settings: expected (task, {setting: value}) pairs such as "
+                             f"(('insertion', {{'cameras': ('top', 'left_wrist')}}),), got {p!r}")
+        t, kw = sim.check_task(p[0]), p[1]
+        bad = [k for k in kw if k not in TASK_SETTINGS]
+        if bad: raise ValueError(f"task_settings: {t}: {bad} cannot differ by task; a task may set {TASK_SETTINGS}")
+        if t == task: own |= {k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()}
+    return replace(cfg, **own, task_settings=())
 
 # %% ../nbs/13_study.ipynb #667cb72b
 def _eta_rows(u: np.ndarray, table: pd.DataFrame, v_target: np.ndarray, cfg: StudyConfig, **base) -> pd.DataFrame:
@@ -221,7 +226,7 @@ def _collect(task, cfg, kind, n, policy=None):
     "Episodes of one source."
     op = expert.Operator(task, patience=cfg.patience, seed=cfg.seed) if kind == "takeover" else None
     return rollout.collect(task, seeds(cfg, kind, n), source=kind, policy=policy, operator=op, image_every=cfg.image_every,
-                       cameras=cfg.cameras, execute=cfg.execute if kind != "demo" else None)
+                       cameras=cfg.cameras, image_size=cfg.image_size, execute=cfg.execute if kind != "demo" else None)
 
 def _actor_cfg(cfg: StudyConfig, condition: str = "sft", updates: int | None = None) -> ActorConfig:
     return ActorConfig(condition=condition, hidden=cfg.actor_hidden, n_layers=cfg.actor_layers, batch_size=cfg.actor_batch,
@@ -316,7 +321,7 @@ def _trial_block(args) -> pd.DataFrame:
     task, cond, path, block, cfg = args
     pol = ActorPolicy(load_actor(Path(path)), BlobEncoder(cfg["pixels"]), camera=tuple(cfg["cameras"]))  # on one torch thread
     records = rollout.run_trials(pol, task, block, condition=cond, image_every=cfg["image_every"], execute=cfg["execute"],
-                                 batch=cfg["trial_batch"])                    # batched: float rounding only (12b_rollout)
+                                 batch=cfg["trial_batch"], image_size=tuple(cfg["image_size"]))   # batched: float rounding only
     return load_trials(records, conditions=STUDY_CONDITIONS)
 
 def n_trials_of(cfg: StudyConfig, condition: str) -> int:

@@ -285,7 +285,7 @@ def test_papermill_reads_every_parameter_of_the_study_notebook():
     names = [p.name for p in PythonTranslator.inspect(cell)]
     assert len(names) == len(lines) and "seed" in names, (names, lines)
 
-def test_task_cameras_reach_the_data_the_policy_and_the_trials(tmp_path):
+def test_task_settings_reach_the_data_the_policy_and_the_trials(tmp_path):
     from advguide.study import task_config, stage_data, stage_key
     from advguide.data import camera_features
     from advguide.embed import BlobEncoder
@@ -293,15 +293,20 @@ def test_task_cameras_reach_the_data_the_policy_and_the_trials(tmp_path):
     from advguide import rollout
     cams = ("top", "left_wrist")
     base = tiny_study(n_demo=2, n_rollout=1, n_takeover=1)
-    cfg = task_config(tiny_study(n_demo=2, n_rollout=1, n_takeover=1, task_cameras=(("transfer", cams),)), "transfer")
+    own = (("transfer", {"cameras": cams, "image_size": (24, 32)}),)
+    cfg = task_config(tiny_study(n_demo=2, n_rollout=1, n_takeover=1, task_settings=own), "transfer")
     assert task_config(cfg, "insertion").cameras == cams and task_config(base, "insertion").cameras == ("top",)
     assert stage_key(cfg, "demo") != stage_key(task_config(base, "transfer"), "demo")       # a camera set of its own
     roots, sft = stage_data("transfer", cfg, tmp_path / "transfer", log=lambda m: None)
-    for r in roots: assert sorted(camera_features(r)) == sorted(f"observation.images.{c}" for c in cams), r
+    for r in roots:
+        assert sorted(camera_features(r)) == sorted(f"observation.images.{c}" for c in cams), r
+        info = json.loads((r / "meta" / "info.json").read_text())["features"]
+        assert all(info[f"observation.images.{c}"]["shape"][:2] == [24, 32] for c in cams), r       # the task's image size
     enc = BlobEncoder(cfg.pixels)
     n_obs = sft.net.net[0].in_features - sft.chunk * sft.act_dim - sft.cfg.time_dim
     assert n_obs == 2 * enc.dim + 14 + 14                                                  # two embeddings, joints, ee poses
-    tr = rollout.run_trials(ActorPolicy(sft, enc, camera=cfg.cameras), "transfer", [0], image_every=10, max_steps=30, batch=2)
+    tr = rollout.run_trials(ActorPolicy(sft, enc, camera=cfg.cameras), "transfer", [0], image_every=10, max_steps=30, batch=2,
+                            image_size=cfg.image_size)
     assert len(tr) == 1 and tr.steps.iloc[0] == 30
 
 def test_make_study_runner_passes_only_the_notebooks_parameters():
