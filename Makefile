@@ -53,6 +53,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_actor.py
 	MUJOCO_GL=egl $(VENV)/bin/python benchmarks/bench_sim.py
 	MUJOCO_GL=egl OMP_NUM_THREADS=1 $(VENV)/bin/python benchmarks/bench_trials.py
+	MUJOCO_GL=egl OMP_NUM_THREADS=1 $(VENV)/bin/python benchmarks/bench_write.py
 
 ## the main job: regenerate the paper's figures and tables into figures/ (every nbs/figures/*.ipynb under papermill)
 .PHONY: figures

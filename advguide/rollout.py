@@ -4,7 +4,7 @@
 
 # %% ../nbs/12b_rollout.ipynb #495821d1
 from __future__ import annotations
-import json
+import contextlib, json
 from pathlib import Path
 import numpy as np
 import pandas as pd
@@ -14,8 +14,8 @@ from .sim import AlohaEE, Progress, check_action, check_task, make_env, object_s
 from .core import requires
 
 # %% auto #0
-__all__ = ['policy_view', 'check_chunk', 'rollout', 'HoldPolicy', 'collect', 'features', 'write_dataset', 'load_sim',
-           'policy_cameras', 'rollout_batch', 'run_trials']
+__all__ = ['policy_view', 'check_chunk', 'rollout', 'HoldPolicy', 'collect', 'features', 'batched_embed', 'write_dataset',
+           'load_sim', 'policy_cameras', 'rollout_batch', 'run_trials']
 
 # %% ../nbs/12b_rollout.ipynb #495821d1r
 requires("sim", "dm_control", user=__name__)
@@ -177,10 +177,28 @@ def _frames(ep: dict):
                "entered": np.array([int(ep["entered"][i])]),
                "rendered": np.array([bool(ep["rendered"][i])]), "task": TASK_TEXT[ep["task"]]}
 
+# %% ../nbs/12b_rollout.ipynb #88ef5482
+@contextlib.contextmanager
+def batched_embed():
+    "Inside: lerobot's dataset writer embeds each episode's image bytes in one batched map instead of one map per frame."
+    from lerobot.datasets import dataset_writer
+    from datasets.table import embed_table_storage
+    per_row = getattr(dataset_writer, "embed_images", None)
+    if per_row is None:                                                # a lerobot without it: nothing to speed up
+        yield
+        return
+    def embed(ds):
+        fmt = ds.format
+        return ds.with_format("arrow").map(embed_table_storage, batched=True).with_format(**fmt)
+    dataset_writer.embed_images = embed
+    try: yield
+    finally: dataset_writer.embed_images = per_row
+
 # %% ../nbs/12b_rollout.ipynb #87a5719a
 def write_dataset(root: str | Path,  # dataset folder (replaced atomically)
                   episodes: list[dict],  # from `rollout` / `collect`, all with the same cameras and image size
                   repo_id: str = "advguide/aloha-sim",  # the dataset's repo id in its metadata
+                  batched: bool = True,  # embed each episode's images in one batched map (`batched_embed`); False: lerobot's own
                  ) -> Path:
     "Write simulated episodes as a LeRobot v3.0 dataset at `root`, atomically; returns `root`."
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
@@ -189,7 +207,7 @@ def write_dataset(root: str | Path,  # dataset folder (replaced atomically)
     for i, ep in enumerate(episodes):
         if features(ep) != spec:
             raise ValueError(f"write_dataset: episode {i} has other cameras or image sizes than episode 0")
-    with atomic_dir(root) as tmp:
+    with atomic_dir(root) as tmp, (batched_embed() if batched else contextlib.nullcontext()):
         ds = LeRobotDataset.create(repo_id, fps=FPS, features=spec, root=tmp, use_videos=False, image_writer_threads=2)
         for ep in episodes:
             for fr in _frames(ep): ds.add_frame(fr)
