@@ -4,7 +4,9 @@
     python .ci/study.py --seed 1   # pipeline seed 1 alone, then pool the seeds done so far (data/sim/sim_study-seed-1.ipynb)
     python .ci/study.py --dry-run  # print the papermill run, execute nothing
 
-The executed copy goes to data/sim/ (or --out-dir); the cached stages to <out-dir>/_work, so an interrupted run resumes."""
+The executed copy goes to data/sim/ (or --out-dir); the cached stages to <out-dir>/_work, so an interrupted run resumes.
+Paths under the checkout that the run printed (warnings name their file) are made relative in the executed copy, which is
+committed."""
 import argparse, os, sys
 from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -16,6 +18,28 @@ def plan(seed, out_dir: Path) -> tuple[dict, Path]:
     "The study notebook's parameters and its executed copy's path."
     params = {"out_dir": str(out_dir), "work_dir": str(out_dir / "_work")} | ({} if seed is None else {"seed": seed})
     return params, out_dir / ("sim_study.ipynb" if seed is None else f"sim_study-seed-{seed}.ipynb")
+
+def relative(x, prefix: str):
+    "`x` (an output's JSON: str, list or dict) with every `prefix` removed from its strings."
+    if isinstance(x, str): return x.replace(prefix, "")
+    if isinstance(x, list): return [relative(v, prefix) for v in x]
+    if isinstance(x, dict): return {k: relative(v, prefix) for k, v in x.items()}
+    return x
+
+def relativise(path: Path, root: Path = ROOT) -> int:
+    "Make the checkout's absolute paths in the outputs of the executed notebook `path` relative (atomic); returns the cells changed."
+    import nbformat
+    nb = nbformat.read(path, as_version=4)
+    prefix, changed = str(root) + os.sep, 0
+    for c in nb["cells"]:
+        fixed = relative(c.get("outputs", []), prefix)
+        if fixed != c.get("outputs", []):
+            c["outputs"], changed = nbformat.from_dict(fixed), changed + 1
+    if changed:
+        tmp = Path(path).with_name(Path(path).name + ".tmp")
+        nbformat.write(nb, tmp)
+        tmp.replace(path)
+    return changed
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -31,7 +55,10 @@ def main(argv=None):
     os.environ["PATH"] = str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")
     for k, v in KERNEL_ENV.items(): os.environ.setdefault(k, v)
     os.environ.setdefault("MUJOCO_GL", "egl")
-    pm.execute_notebook(str(NB), str(ROOT / out), parameters=params, kernel_name="python3", cwd=str(ROOT), progress_bar=False,
-                        log_output=True, config=kernel_config())
+    try:
+        pm.execute_notebook(str(NB), str(ROOT / out), parameters=params, kernel_name="python3", cwd=str(ROOT), progress_bar=False,
+                            log_output=True, config=kernel_config())
+    finally:                                                            # a failed run's copy is written too
+        if (ROOT / out).is_file(): relativise(ROOT / out)
 
 if __name__ == "__main__": main()

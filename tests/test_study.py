@@ -325,6 +325,28 @@ def test_make_study_runner_passes_only_the_notebooks_parameters():
     assert "seed" not in eval(run().stdout.split(" ", 1)[1].rsplit(" -> ", 1)[0])            # every seed left
     assert run("--seed", "-1").returncode != 0
 
+def test_make_study_makes_the_executed_copys_paths_relative(tmp_path):
+    """The executed study notebook is committed: .ci/study.py removes the checkout's absolute path from what the run
+    printed (a warning names its file), leaving the sources and every other output as they were."""
+    import importlib.util
+    import nbformat
+    spec = importlib.util.spec_from_file_location("study_runner", ".ci/study.py")
+    runner = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(runner)
+    root = tmp_path / "checkout"
+    warn = nbformat.v4.new_output("stream", name="stderr", text=f"{root}/advguide/stats.py:12: UserWarning: few units\n")
+    html = nbformat.v4.new_output("display_data", data={"text/plain": [f"see {root}/data/sim/x.csv"]})
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(f"# {root}/kept", outputs=[warn, html]),
+                                         nbformat.v4.new_code_cell("1", outputs=[nbformat.v4.new_output("stream", text="1\n")])])
+    path = tmp_path / "run.ipynb"
+    nbformat.write(nb, path)
+    assert runner.relativise(path, root) == 1
+    got = nbformat.read(path, as_version=4)
+    assert got.cells[0].outputs[0].text == "advguide/stats.py:12: UserWarning: few units\n"
+    assert got.cells[0].outputs[1].data["text/plain"] == "see data/sim/x.csv"
+    assert got.cells[0].source == f"# {root}/kept" and got.cells[1].outputs[0].text == "1\n"
+    assert runner.relativise(path, root) == 0                                              # nothing left to change
+
 def test_committed_pooled_outputs_are_the_committed_seeds_pooled(tmp_path):
     """data/sim/*.csv (what `make figures` renders) are exactly `pool_seeds` of the committed data/sim/seed-k/ folders:
     no pooled file left from an older seed set or run."""
