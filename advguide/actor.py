@@ -619,8 +619,8 @@ class ActorPolicy:
                  camera: str | tuple = "top",  # the camera, or cameras embedded side by side (as `frame_samples(cameras=)`)
                  k: int = 8,  # chunks sampled per query; their mean is executed (1: a single sample)
                  state_keys: tuple = ("qpos", "ee")):  # observation entries after the image embedding
-        self.actor, self.encoder, self.camera, self.k, self.state_keys = actor.eval(), encoder, camera, k, state_keys
-        self.cameras = (camera,) if isinstance(camera, str) else tuple(camera)
+        self.actor, self.encoder, self.k, self.state_keys = actor.eval(), encoder, k, state_keys
+        self.cameras = (camera,) if isinstance(camera, str) else tuple(camera)     # what `rollout.policy_cameras` reads
         if not self.cameras: raise ValueError("camera: expected a camera name or a non-empty tuple of them, got ()")
         self.reset(0)
 

@@ -17,7 +17,7 @@ __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_COND
            'stage_path', 'task_config', 'diagnose', 'select_construction', 'oracle_advantage', 'regime_check',
            'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'stage_actors',
            'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'run_seed', 'seed_level',
-           'seed_table', 'pool_seeds', 'trial_findings', 'regime_tasks', 'findings']
+           'seed_table', 'pool_seeds', 'trial_findings', 'regime_before_trials', 'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -502,6 +502,11 @@ def trial_findings(trials: pd.DataFrame,  # validated trial records, with `init_
     out["p_holm"] = holm(out.p.to_numpy())
     return out.assign(holds=out.ci_above_zero & (out.p_holm < 0.05))
 
+# %% ../nbs/13_study.ipynb #484d0b2f
+def regime_before_trials(regime: pd.DataFrame) -> pd.DataFrame:
+    "The rows of `regime_check` measured before Stage III, which decide the tasks in the regime (not SFT Init's own trials)."
+    return regime[~regime.criterion.str.contains("(SFT Init trials)", regex=False)]
+
 # %% ../nbs/13_study.ipynb #75b51bea
 def _separated(rq1: pd.DataFrame, diagnostic: str) -> bool:
     "n-step TD's CI above Q−V's for every critic that has both, on every task and seed."
@@ -512,8 +517,7 @@ def _separated(rq1: pd.DataFrame, diagnostic: str) -> bool:
 
 def regime_tasks(regime: pd.DataFrame) -> list:
     "Tasks whose data met every regime criterion measured before Stage III, in every seed (not SFT Init's own trials)."
-    pre = regime[~regime.criterion.str.contains("(SFT Init trials)", regex=False)]
-    ok = pre.groupby("task", sort=False).ok.all()
+    ok = regime_before_trials(regime).groupby("task", sort=False).ok.all()
     return [t for t, v in ok.items() if v]
 
 def findings(res: dict, n_boot: int = 2000,
