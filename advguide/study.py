@@ -60,7 +60,8 @@ class StudyConfig:
     pixels: int = 8  # coarse-pixel resolution of the camera embedding (`BlobEncoder`, policy and critics)
     cameras: tuple = ("top",)  # the cameras the data record and the policy and critics see
     image_size: tuple = (48, 64)  # (height, width) of every rendered camera image
-    task_settings: tuple = ()  # (task, {setting: value}) pairs: a task's own stage settings (`task_config`)
+    task_settings: tuple = (("transfer", {"n_demo": 300, "sft_updates": 12000}),)  # a task's own stage settings
+    # ((task, {setting: value}) pairs, `task_config`): transfer's SFT set and updates doubled by a pilot (see Regime)
     sample_stride: int = 5  # actor training samples: every this many frames
     patience: float = 3.0  # operator: seconds without sub-task progress before taking over
     n: int = 3  # n-step TD horizon, chunks (episodes last 4-12 s: the paper's 10 chunks would span them)
@@ -87,7 +88,7 @@ def tiny_study(**kw) -> StudyConfig:
     return StudyConfig(**{**dict(tasks=("transfer",), n_demo=4, n_rollout=2, n_takeover=2, n_trials=2, n_trials_other=2,
                                  critic_updates=30, critic_hidden=32, sft_updates=40, post_updates=10, actor_batch=32,
                                  actor_hidden=32, actor_layers=2, n_boot=200, workers=1, vlm="off", regime="report",
-                                 horizons=(1, 3)), **kw})
+                                 horizons=(1, 3), task_settings=()), **kw})
 
 # %% ../nbs/13_study.ipynb #ee813fd6
 SEEDS = {"demo": 0, "rollout": 10_000, "takeover": 20_000, "trial": 100_000}  # seed offsets of the initial conditions
