@@ -13,11 +13,12 @@ from .core import requires
 
 # %% auto #0
 __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS',
-           'TASK_SETTINGS', 'REGIME', 'SEED_FILES', 'TRIAL_FINDINGS', 'StudyConfig', 'tiny_study', 'seeds', 'stage_key',
-           'stage_path', 'task_config', 'diagnose', 'select_construction', 'oracle_advantage', 'regime_check',
-           'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'stage_actors',
-           'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'run_seed', 'seed_level',
-           'seed_table', 'pool_seeds', 'trial_findings', 'regime_before_trials', 'regime_tasks', 'findings']
+           'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'StudyConfig', 'tiny_study', 'seeds',
+           'stage_key', 'stage_path', 'task_config', 'diagnose', 'select_construction', 'oracle_advantage',
+           'regime_check', 'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file',
+           'stage_actors', 'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'settings_diff',
+           'run_seed', 'seed_level', 'seed_table', 'pool_seeds', 'trial_findings', 'regime_before_trials',
+           'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -430,6 +431,16 @@ def run_study(cfg: StudyConfig | None = None,  # settings
     with atomic_path(out / "config.json") as tmp: tmp.write_text(json.dumps(asdict(cfg), indent=1))
     return res
 
+# %% ../nbs/13_study.ipynb #7130f75b
+POOL_ANY = ("seed", "seeds", "workers", "n_boot")  # settings seeds may differ in and still be pooled
+
+def settings_diff(configs: dict) -> dict:
+    "{setting: {seed: value}} of the settings (besides `POOL_ANY`) that differ between seeds' `config.json` contents."
+    keys = sorted({k for c in configs.values() for k in c} - set(POOL_ANY))
+    val = lambda c, k: json.dumps(c.get(k, "<missing>"), sort_keys=True)
+    return {k: {sd: c.get(k, "<missing>") for sd, c in configs.items()} for k in keys
+            if len({val(c, k) for c in configs.values()}) > 1}
+
 # %% ../nbs/13_study.ipynb #b2c4a5f7
 def run_seed(cfg: StudyConfig, seed: int, out_dir="data/sim", work_dir="data/sim/_work", log=print) -> dict:
     "Run (or resume) the study under pipeline seed `seed`: outputs in `out_dir/seed-<seed>/`."
@@ -464,6 +475,12 @@ def pool_seeds(out_dir="data/sim",  # the folder with seed-<k>/ subfolders
     seeds = have if seeds is None else list(seeds)
     miss = [k for k in seeds if k not in have]
     if miss or not seeds: raise ValueError(f"pool_seeds: no finished seed {miss or ''} under {out}: run `make study SEED=k` first")
+    conf = {k: json.loads((out / f"seed-{k}" / "config.json").read_text()) if (out / f"seed-{k}" / "config.json").is_file() else {}
+            for k in seeds}
+    diff = settings_diff(conf)
+    if diff:
+        raise ValueError(f"pool_seeds: the seeds under {out} ran under different settings ({diff}); pooling them would mix two "
+                         "designs. Rerun the odd seeds at the current settings (make study SEED=k) or pool a consistent set (seeds=[...])")
     res = {}
     for f in SEED_FILES:
         parts = [pd.read_csv(out / f"seed-{k}" / f"{f}.csv").assign(seed=k) for k in seeds]
