@@ -27,10 +27,13 @@ def relative(x, prefix: str):
     return x
 
 def relativise(path: Path, root: Path = ROOT) -> int:
-    "Make the checkout's absolute paths in the outputs of the executed notebook `path` relative (atomic); returns the cells changed."
+    "Make the checkout's absolute paths in the executed notebook `path` (outputs, papermill metadata) relative, atomically."
     import nbformat
     nb = nbformat.read(path, as_version=4)
     prefix, changed = str(root) + os.sep, 0
+    meta = relative(nb.metadata, prefix)                                # papermill's input_path and output_path
+    if meta != nb.metadata:
+        nb.metadata, changed = nbformat.from_dict(meta), 1
     for c in nb["cells"]:
         fixed = relative(c.get("outputs", []), prefix)
         if fixed != c.get("outputs", []):

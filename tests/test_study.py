@@ -327,7 +327,7 @@ def test_make_study_runner_passes_only_the_notebooks_parameters():
 
 def test_make_study_makes_the_executed_copys_paths_relative(tmp_path):
     """The executed study notebook is committed: .ci/study.py removes the checkout's absolute path from what the run
-    printed (a warning names its file), leaving the sources and every other output as they were."""
+    printed (a warning names its file) and from papermill's metadata, leaving the sources and other outputs as they were."""
     import importlib.util
     import nbformat
     spec = importlib.util.spec_from_file_location("study_runner", ".ci/study.py")
@@ -338,9 +338,12 @@ def test_make_study_makes_the_executed_copys_paths_relative(tmp_path):
     html = nbformat.v4.new_output("display_data", data={"text/plain": [f"see {root}/data/sim/x.csv"]})
     nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(f"# {root}/kept", outputs=[warn, html]),
                                          nbformat.v4.new_code_cell("1", outputs=[nbformat.v4.new_output("stream", text="1\n")])])
+    nb.metadata["papermill"] = {"input_path": f"{root}/nbs/study/sim_study.ipynb", "output_path": f"{root}/data/sim/run.ipynb"}
     path = tmp_path / "run.ipynb"
     nbformat.write(nb, path)
-    assert runner.relativise(path, root) == 1
+    assert runner.relativise(path, root) == 2
+    test_meta = nbformat.read(path, as_version=4).metadata.papermill
+    assert (test_meta.input_path, test_meta.output_path) == ("nbs/study/sim_study.ipynb", "data/sim/run.ipynb")
     got = nbformat.read(path, as_version=4)
     assert got.cells[0].outputs[0].text == "advguide/stats.py:12: UserWarning: few units\n"
     assert got.cells[0].outputs[1].data["text/plain"] == "see data/sim/x.csv"
