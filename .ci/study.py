@@ -39,9 +39,8 @@ def relativise(path: Path, root: Path = ROOT) -> int:
         if fixed != c.get("outputs", []):
             c["outputs"], changed = nbformat.from_dict(fixed), changed + 1
     if changed:
-        tmp = Path(path).with_name(Path(path).name + ".tmp")
-        nbformat.write(nb, tmp)
-        tmp.replace(path)
+        from advguide.core import atomic_path
+        with atomic_path(path) as tmp: nbformat.write(nb, tmp)
     return changed
 
 def main(argv=None):
