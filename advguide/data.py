@@ -402,7 +402,8 @@ def aggregate(values: np.ndarray, rows: np.ndarray, ends: np.ndarray, how: str) 
     if how == "first": return values[rows]
     if how == "last": return values[ends - 1]
     if how in ("mean", "sum"):
-        csum = np.r_[0.0, np.cumsum(values, dtype=np.float64)]
+        whole = how == "sum" and (values.dtype == bool or np.issubdtype(values.dtype, np.integer))   # exact: int64 sums
+        csum = np.concatenate([[0], np.cumsum(values, dtype=np.int64 if whole else np.float64)])
         tot = csum[ends] - csum[rows]
         return tot / (ends - rows) if how == "mean" else tot
     ufunc = np.maximum if how == "max" else np.minimum

@@ -16,9 +16,9 @@ __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_COND
            'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'StudyConfig', 'tiny_study', 'seeds',
            'stage_key', 'stage_path', 'task_config', 'diagnose', 'select_construction', 'oracle_advantage',
            'regime_check', 'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file',
-           'stage_actors', 'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'settings_diff',
-           'run_seed', 'seed_level', 'seed_table', 'pool_seeds', 'trial_findings', 'regime_before_trials',
-           'regime_tasks', 'findings']
+           'screened_twin', 'stage_actors', 'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'run_study',
+           'settings_diff', 'run_seed', 'seed_level', 'seed_table', 'pool_seeds', 'trial_findings',
+           'regime_before_trials', 'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -95,8 +95,13 @@ def tiny_study(**kw) -> StudyConfig:
 SEEDS = {"demo": 0, "rollout": 10_000, "takeover": 20_000, "trial": 100_000}  # seed offsets of the initial conditions
 
 def seeds(cfg: StudyConfig, kind: str, n: int) -> np.ndarray:
-    "The `n` initial-condition seeds of `kind` (demo, rollout, takeover, trial)."
-    return SEEDS[kind] + cfg.seed * 1_000 + np.arange(n)
+    "The `n` initial-condition seeds of `kind` (demo, rollout, takeover, trial); refuses a range another seed or kind uses."
+    lo, nxt = SEEDS[kind] + cfg.seed * 1_000, min([o for o in SEEDS.values() if o > SEEDS[kind]], default=np.inf)
+    if n > 1_000 or lo + n > nxt:                                  # e.g. seed 10's demos would be seed 0's rollouts
+        top = int(min(nxt - SEEDS[kind], 10**9) // 1_000 - 1)
+        raise ValueError(f"seeds: pipeline seed {cfg.seed} with {n} {kind} episodes would take initial conditions {lo}..{lo + n - 1}, "
+                         f"which another seed or source uses; use a seed in 0..{top} and at most 1,000 episodes of a kind")
+    return lo + np.arange(n)
 
 STAGES = {  # stage -> (the settings it depends on, the stages it is made from)
     "demo": (("n_demo", "image_every", "cameras", "image_size", "seed"), ()),
@@ -204,7 +209,7 @@ def regime_check(task_outputs: dict,  # a run's outputs: "advantages" (chunk lab
         share = tab.subtask[tab.subtask >= 0].value_counts(normalize=True)
         wins = tab[tab.success.astype(bool)]
         if "entered" in wins:                                # bit k: the episode had frames with k sub-tasks completed
-            mask = wins.groupby("episode").entered.sum().astype(np.int64)           # (summed as floats by `load_chunks`)
+            mask = wins.groupby("episode").entered.sum().astype(np.int64)           # (committed tables of older runs hold floats)
             passed = mask.map(lambda m: {k for k in range(int(m).bit_length()) if int(m) >> k & 1})
         else: passed = wins.groupby("episode").subtask.agg(set)             # chunk labels only: a short sub-task may be missed
         every = set.intersection(*passed) if len(passed) else set()
@@ -297,15 +302,20 @@ def actor_file(condition: str, screened: tuple = REFERENCE) -> str:
     if condition != SCREENED: return f"{_slug(condition)}.pt"
     return f"{_slug(condition)}-{_slug('_'.join(screened))}.pt"
 
+def screened_twin(screened: tuple) -> str | None:
+    "The condition (Weight or an ablation) that trains with the screening's selection `screened`, if one does."
+    return next((c for c in ("Weight", *ABLATIONS) if setting_of(c) == tuple(screened)), None)
+
 def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, adv, outs, sft: Actor, log=print,
                  screened: tuple = REFERENCE) -> dict:  # screened: the screening's (critic, advantage, rule)
-    "Paths of the trained actors of every condition (cached); the screened condition reuses the reference's when they agree."
+    "Paths of the trained actors of every condition (cached); the screened condition shares its twin's actor, if it has one."
     samples = functools.cache(lambda: frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride,
                                                     cameras=cfg.cameras))   # only if one is made
-    paths = {"SFT Init": stage_path(work, cfg, "sft", ".pt", roots)}
+    paths, twin = {"SFT Init": stage_path(work, cfg, "sft", ".pt", roots)}, screened_twin(screened)
+    folder = stage_path(work, cfg, "actors", "", roots)
     for cond in STUDY_CONDITIONS[1:]:
-        if cond == SCREENED and tuple(screened) == REFERENCE:
-            paths[cond] = paths["Weight"]
+        if cond == SCREENED and twin is not None:          # the same weights, data and seed: the same actor (made in its turn)
+            paths[cond] = folder / actor_file(twin)
             continue
         def make(p, cond=cond):
             (data, rows), z = samples(), condition_z(cond, adv, table, outs, screened, cfg.n)
@@ -314,7 +324,7 @@ def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, ad
             if cond == "SFT-continued": d = d.subset(np.flatnonzero(np.asarray(data.sources)[data.source.numpy()] == "demo"))
             c = {"DAgger": "dagger", "SFT-continued": "sft"}.get(cond) or cond.split(" ")[0].lower()
             save_actor(train_actor(d, _actor_cfg(cfg, c, cfg.post_updates), init=sft, progress=False)[0], p)
-        paths[cond] = cached(stage_path(work, cfg, "actors", "", roots) / actor_file(cond, screened), make, log)
+        paths[cond] = cached(folder / actor_file(cond, screened), make, log)
     return paths
 
 # %% ../nbs/13_study.ipynb #06485174

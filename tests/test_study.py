@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 from pathlib import Path
 pytest.importorskip("gym_aloha")
-from advguide.study import (run_study, run_seed, pool_seeds, tiny_study, stage_path, findings, trial_findings, regime_check,
+from advguide.study import (run_study, run_seed, pool_seeds, tiny_study, stage_path, findings, trial_findings, regime_check, screened_twin,
                             STUDY_CONDITIONS, ABLATIONS, MAIN, SCREENED, REFERENCE, TRIAL_FINDINGS)
 from advguide.advantage import CONFIGS
 from advguide.calibrate import RULES
@@ -171,9 +171,23 @@ def test_controls_and_the_screened_condition(study):
     sel = sc[sc.selected]
     pick = (sel.critic.iloc[0], sel.advantage.iloc[0], sel.calibration.iloc[-1].lower())
     assert sc.differs.iloc[0] == (pick != REFERENCE)
-    if pick == REFERENCE:                                                       # the same actor: its trials are Weight's
-        a, b = (tr[tr.condition == c].set_index("init_id").sort_index() for c in ("Weight", SCREENED))
+    twin = screened_twin(pick)
+    if twin is not None:                                                  # the same actor: its trials are its twin's
+        a, b = (tr[tr.condition == c].set_index("init_id").sort_index() for c in (twin, SCREENED))
         pd.testing.assert_series_equal(a.progress.loc[b.index], b.progress)
+
+def test_a_screened_selection_equal_to_an_ablation_shares_its_actor_and_trials(study, monkeypatch):
+    d, _, _ = study
+    import advguide.study as st
+    real = st.select_construction
+    monkeypatch.setattr(st, "select_construction", lambda rq1, eta_of: (("SARSA", "Q-V", "value"), real(rq1, eta_of)[1]))
+    logs = []
+    tr = run_study(tiny_study(), d / "outsc", d / "work", log=logs.append)["trials"]
+    a, b = (tr[tr.condition == c].set_index("init_id").sort_index() for c in ("Weight · SARSA Q-V", SCREENED))
+    assert len(b) == tiny_study().n_trials_other
+    pd.testing.assert_frame_equal(a[["progress", "success", "completed"]], b[["progress", "success", "completed"]])
+    assert not [m for m in logs if "weight_screened" in m and ".pt" in m]       # no actor of its own: not made, not cached
+
 
 def test_changed_setting_redoes_only_downstream_stages(study):
     d, res, _ = study
