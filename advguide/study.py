@@ -53,8 +53,8 @@ class StudyConfig:
     n_demo: int = 150  # expert demonstrations per task (the SFT set; 60 left SFT Init at 0 % success: see Regime)
     n_rollout: int = 30  # autonomous rollouts of the SFT actor per task
     n_takeover: int = 30  # rollouts with operator takeovers per task
-    n_trials: int = 70  # paired evaluation trials per main condition, task and seed (3 seeds: 210 >= 200)
-    n_trials_other: int = 34  # the same per control, screened and ablation condition (3 seeds: 102 >= 100)
+    n_trials: int = 70  # paired evaluation trials per main condition, task and seed (4 seeds: 280 >= 200)
+    n_trials_other: int = 34  # the same per control, screened and ablation condition (4 seeds: 136 >= 100)
     trial_batch: int | None = 64  # trials stepped in lockstep with one batched policy call (None: one trial at a time)
     image_every: int = 10  # frames between camera renders (= policy re-queries); images are held in between
     execute: int = 10  # actions executed from each 50-step chunk before the policy is queried again
@@ -81,7 +81,7 @@ class StudyConfig:
     vlm_frames: int = 6  # frames per camera the VLM sees of each episode
     horizons: tuple = (1, 3, 5, 10)  # Stage I horizon sweep of the n-step TD constructions (`horizon.csv`)
     regime: str = "report"  # "report": record `regime_check`, run every task (findings judge only tasks in it); "check": stop
-    seeds: tuple = (0, 1, 2)  # the pipeline seeds `make study` runs (one at a time: `make study SEED=k`)
+    seeds: tuple = (0, 1, 2, 3)  # the pipeline seeds `make study` runs (one at a time: `make study SEED=k`)
     seed: int = 0  # the pipeline seed of one run: data, critics, actors and trial schedule (offsets of it)
 
 def tiny_study(**kw) -> StudyConfig:
