@@ -96,11 +96,12 @@ SEEDS = {"demo": 0, "rollout": 10_000, "takeover": 20_000, "trial": 100_000}  # 
 
 def seeds(cfg: StudyConfig, kind: str, n: int) -> np.ndarray:
     "The `n` initial-condition seeds of `kind` (demo, rollout, takeover, trial); refuses a range another seed or kind uses."
-    lo, nxt = SEEDS[kind] + cfg.seed * 1_000, min([o for o in SEEDS.values() if o > SEEDS[kind]], default=np.inf)
-    if n > 1_000 or lo + n > nxt:                                  # e.g. seed 10's demos would be seed 0's rollouts
-        top = int(min(nxt - SEEDS[kind], 10**9) // 1_000 - 1)
-        raise ValueError(f"seeds: pipeline seed {cfg.seed} with {n} {kind} episodes would take initial conditions {lo}..{lo + n - 1}, "
-                         f"which another seed or source uses; use a seed in 0..{top} and at most 1,000 episodes of a kind")
+    lo = SEEDS[kind] + cfg.seed * 1_000
+    nxt = min([o for o in SEEDS.values() if o > SEEDS[kind]], default=None)        # the next kind's offset (trials: none)
+    if n > 1_000 or (nxt is not None and lo + n > nxt):                           # e.g. seed 10's demos: seed 0's rollouts
+        ok = "any seed" if nxt is None else f"a seed in 0..{(nxt - SEEDS[kind]) // 1_000 - 1}"
+        raise ValueError(f"seeds: pipeline seed {cfg.seed} with {n} {kind} episodes would take initial conditions "
+                         f"{lo}..{lo + n - 1}, which another seed or source uses; use {ok} and at most 1,000 episodes of a kind")
     return lo + np.arange(n)
 
 STAGES = {  # stage -> (the settings it depends on, the stages it is made from)

@@ -5,8 +5,8 @@ import pandas as pd
 import pytest
 from pathlib import Path
 pytest.importorskip("gym_aloha")
-from advguide.study import (run_study, run_seed, pool_seeds, tiny_study, stage_path, findings, trial_findings, regime_check, screened_twin,
-                            STUDY_CONDITIONS, ABLATIONS, MAIN, SCREENED, REFERENCE, TRIAL_FINDINGS)
+from advguide.study import (run_study, run_seed, pool_seeds, tiny_study, stage_path, findings, trial_findings, regime_check,
+                            screened_twin, STUDY_CONDITIONS, ABLATIONS, MAIN, SCREENED, REFERENCE, TRIAL_FINDINGS)
 from advguide.advantage import CONFIGS
 from advguide.calibrate import RULES
 from advguide.segment import VLM_COLUMNS
