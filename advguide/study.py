@@ -346,6 +346,9 @@ def stage_trials(task: str, cfg: StudyConfig, work: Path, roots: list, actors: d
     "Paired trials of every condition on `task` (cached per condition); an actor shared by two conditions runs once."
     sched = seeds(cfg, "trial", max(cfg.n_trials, cfg.n_trials_other))
     folder, out, pool, done = stage_path(work, cfg, "trials", "", roots), [], None, {}
+    for cond, path in actors.items():                          # trials cached by an earlier call: relabelled, not rerun
+        f = folder / actor_file(cond, screened).replace(".pt", ".csv")
+        if f.exists() and len(prev := pd.read_csv(f)) > len(done.get(str(path), ())): done[str(path)] = prev
     try:
         for cond, path in actors.items():
             ids = sched[:n_trials_of(cfg, cond)]
