@@ -71,7 +71,7 @@ class StudyConfig:
     critic_batch: int = 256  # critic batch
     critic_hidden: int = 256  # critic MLP width
     sft_updates: int = 6000  # SFT actor updates on the demonstrations (3000 at 60 demos: 0 % success)
-    post_updates: int = 1500  # post-training updates from the SFT checkpoint, each condition
+    post_updates: int = 4000  # post-training updates from the SFT checkpoint, each condition (the paper's; fifth pilot)
     actor_batch: int = 256  # actor batch
     actor_hidden: int = 512  # actor MLP width
     actor_layers: int = 3  # actor MLP hidden layers
