@@ -1,6 +1,7 @@
 """`make outputs` / `outputs.py --check`: notebooks are committed with outputs made from their current code cells."""
 import importlib.util
 import json
+import pytest
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,3 +42,11 @@ def test_outputs_carry_no_progress_bars_machine_paths_or_time_stamps():
 def test_every_notebook_skips_what_nbdev_test_skips():
     assert outputs.skipped("#| slow\nrun_study()") and outputs.skipped("#| eval: false\nx")
     assert not outputs.skipped("#| export\ndef f(): pass")
+
+
+def test_refuses_a_notebook_outside_the_record_without_running_it():
+    study = ROOT / "nbs" / "study" / "sim_study.ipynb"                  # executing it would run the whole default study
+    with pytest.raises(SystemExit, match="not a notebook committed with outputs: .*sim_study.ipynb.*make study"):
+        outputs.main([str(study)])
+    with pytest.raises(SystemExit, match="not a notebook committed with outputs"):
+        outputs.main([str(study), "--check"])
