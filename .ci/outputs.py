@@ -107,7 +107,7 @@ def main(argv=None):
         print(execute(a.paths[0].resolve()))
         return
     paths = [p.resolve() for p in a.paths] or notebooks()
-    if stray := [p for p in paths if p not in notebooks()]:          # e.g. nbs/study/sim_study.ipynb runs the whole study
+    if stray := sorted(set(paths) - set(notebooks())):          # e.g. nbs/study/sim_study.ipynb runs the whole study
         sys.exit(f"not a notebook committed with outputs: {', '.join(map(str, stray))}; this tool runs only "
                  f"nbs/*.ipynb and nbs/figures/*.ipynb (the study notebook runs with `make study`)")
     if a.check:

@@ -346,9 +346,10 @@ def stage_trials(task: str, cfg: StudyConfig, work: Path, roots: list, actors: d
     "Paired trials of every condition on `task` (cached per condition); an actor shared by two conditions runs once."
     sched = seeds(cfg, "trial", max(cfg.n_trials, cfg.n_trials_other))
     folder, out, pool, done = stage_path(work, cfg, "trials", "", roots), [], None, {}
-    for cond, path in actors.items():                          # trials cached by an earlier call: relabelled, not rerun
-        f = folder / actor_file(cond, screened).replace(".pt", ".csv")
-        if f.exists() and len(prev := pd.read_csv(f)) > len(done.get(str(path), ())): done[str(path)] = prev
+    csv = {cond: folder / actor_file(cond, screened).replace(".pt", ".csv") for cond in actors}
+    have = {cond: pd.read_csv(f) for cond, f in csv.items() if f.exists()}      # cached by an earlier call: read once
+    for cond, prev in have.items():                                             # a shared actor's are relabelled, not rerun
+        if len(prev) > len(done.get(str(actors[cond]), ())): done[str(actors[cond])] = prev
     try:
         for cond, path in actors.items():
             ids = sched[:n_trials_of(cfg, cond)]
@@ -366,7 +367,8 @@ def stage_trials(task: str, cfg: StudyConfig, work: Path, roots: list, actors: d
                 df = pd.concat(parts, ignore_index=True)
                 df["trial"] = np.arange(1, len(df) + 1)
                 df.to_csv(p, index=False)
-            out.append(pd.read_csv(cached(folder / actor_file(cond, screened).replace(".pt", ".csv"), make, log)))
+            f = cached(csv[cond], make, log)
+            out.append(have[cond] if cond in have else pd.read_csv(f))
             done.setdefault(str(path), out[-1])
     finally:
         if pool is not None: pool.terminate()
