@@ -23,7 +23,7 @@ test: $(STAMP)
 ## the lint gate alone (make test runs it too): ruff over the library, notebooks, tests, benchmarks and CI scripts
 .PHONY: lint
 lint: $(STAMP)
-	$(VENV)/bin/ruff check advguide tests benchmarks .ci nbs
+	$(VENV)/bin/ruff check advguide tests benchmarks pilots .ci nbs
 
 ## the documentation site, offline (Sphinx + myst-nb): every notebook with its outputs and API entries -> _build/html/
 docs: $(STAMP)

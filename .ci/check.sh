@@ -19,7 +19,7 @@ if [ "$before" != "$after" ]; then diff <(echo "$before") <(echo "$after") || tr
 echo "== notebooks' outputs were made from their current code (nbs/outputs.json; make outputs regenerates them)"
 python .ci/outputs.py --check
 echo "== ruff: unused/undefined names, statements joined by semicolons, lines over 150 (pyproject.toml)"
-ruff check advguide tests benchmarks .ci nbs
+ruff check advguide tests benchmarks pilots .ci nbs
 echo "== nbdev_test (slow cells skipped)"
 nbdev_test --n_workers "$workers" --timing
 echo "== the light install: wheel, core-only, Python 3.10 venv, numeric core tests"

@@ -15,10 +15,11 @@ from .core import requires
 __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS',
            'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'StudyConfig', 'tiny_study', 'seeds',
            'stage_key', 'stage_path', 'task_config', 'diagnose', 'select_construction', 'oracle_advantage',
-           'regime_check', 'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file',
-           'screened_twin', 'stage_actors', 'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'run_study',
-           'settings_diff', 'run_seed', 'seed_level', 'seed_table', 'pool_seeds', 'trial_findings',
-           'regime_before_trials', 'regime_tasks', 'findings']
+           'regime_check', 'collect_episodes', 'actor_config', 'stage_sft', 'stage_data', 'critic_config',
+           'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin', 'stage_actors', 'trial_block',
+           'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'settings_diff', 'run_seed',
+           'seed_level', 'seed_table', 'pool_seeds', 'trial_findings', 'regime_before_trials', 'regime_tasks',
+           'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -230,28 +231,35 @@ def regime_check(task_outputs: dict,  # a run's outputs: "advantages" (chunk lab
     return out
 
 # %% ../nbs/13_study.ipynb #0d15f742
-def _collect(task, cfg, kind, n, policy=None):
-    "Episodes of one source."
+def collect_episodes(task: str, cfg: StudyConfig, kind: str, n: int, policy=None) -> list:
+    "The `n` episodes of source `kind` (demo, rollout, takeover) of `task`, at the study's settings and seeds."
     op = expert.Operator(task, patience=cfg.patience, seed=cfg.seed) if kind == "takeover" else None
     return rollout.collect(task, seeds(cfg, kind, n), source=kind, policy=policy, operator=op, image_every=cfg.image_every,
-                       cameras=cfg.cameras, image_size=cfg.image_size, execute=cfg.execute if kind != "demo" else None)
+                           cameras=cfg.cameras, image_size=cfg.image_size, execute=cfg.execute if kind != "demo" else None)
 
-def _actor_cfg(cfg: StudyConfig, condition: str = "sft", updates: int | None = None) -> ActorConfig:
+def actor_config(cfg: StudyConfig, condition: str = "sft", updates: int | None = None) -> ActorConfig:
+    "The study's actor settings: SFT (`updates` None: `sft_updates` at lr 1e-3), or post-training for `updates` at 3e-4."
+    n = updates or cfg.sft_updates
     return ActorConfig(condition=condition, hidden=cfg.actor_hidden, n_layers=cfg.actor_layers, batch_size=cfg.actor_batch,
-                       updates=updates or cfg.sft_updates, lr=1e-3 if updates is None else 3e-4, warmup=min(100, (updates or cfg.sft_updates) // 10),
-                       seed=cfg.seed)
+                       updates=n, lr=1e-3 if updates is None else 3e-4, warmup=min(100, n // 10), seed=cfg.seed)
 
-def stage_data(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[list, Actor]:
-    "Demonstrations, the SFT actor, rollouts and takeover rollouts of `task` (cached); returns (dataset roots, SFT actor)."
+def stage_sft(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[Path, Actor]:
+    "The demonstrations and the SFT actor of `task` (cached); returns (demonstrations root, SFT actor)."
     enc = BlobEncoder(cfg.pixels)
-    demo = cached(stage_path(work, cfg, "demo"), lambda p: rollout.write_dataset(p, _collect(task, cfg, "demo", cfg.n_demo)), log)
+    make_demo = lambda p: rollout.write_dataset(p, collect_episodes(task, cfg, "demo", cfg.n_demo))
+    demo = cached(stage_path(work, cfg, "demo"), make_demo, log)
     def sft(p):
         t = rollout.load_sim(demo)
         data, _ = frame_samples([demo], t, enc, stride=cfg.sample_stride, cameras=cfg.cameras)
-        save_actor(train_actor(data, _actor_cfg(cfg), progress=False)[0], p)
-    actor = load_actor(cached(stage_path(work, cfg, "sft", ".pt", [demo]), sft, log))
-    pol = ActorPolicy(actor, enc, camera=cfg.cameras)
-    roll, take = (cached(stage_path(work, cfg, k, "", [demo]), lambda p, k=k: rollout.write_dataset(p, _collect(task, cfg, k, n, pol)), log)
+        save_actor(train_actor(data, actor_config(cfg), progress=False)[0], p)
+    return demo, load_actor(cached(stage_path(work, cfg, "sft", ".pt", [demo]), sft, log))
+
+def stage_data(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[list, Actor]:
+    "Demonstrations, the SFT actor, rollouts and takeover rollouts of `task` (cached); returns (dataset roots, SFT actor)."
+    demo, actor = stage_sft(task, cfg, work, log)
+    pol = ActorPolicy(actor, BlobEncoder(cfg.pixels), camera=cfg.cameras)
+    make = lambda p, k, n: rollout.write_dataset(p, collect_episodes(task, cfg, k, n, pol))
+    roll, take = (cached(stage_path(work, cfg, k, "", [demo]), lambda p, k=k, n=n: make(p, k, n), log)
                   for k, n in (("rollout", cfg.n_rollout), ("takeover", cfg.n_takeover)))
     return [demo, roll, take], actor
 
@@ -324,13 +332,13 @@ def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, ad
                           z=None if z is None else z[rows], source=np.asarray(data.sources)[data.source.numpy()])
             if cond == "SFT-continued": d = d.subset(np.flatnonzero(np.asarray(data.sources)[data.source.numpy()] == "demo"))
             c = {"DAgger": "dagger", "SFT-continued": "sft"}.get(cond) or cond.split(" ")[0].lower()
-            save_actor(train_actor(d, _actor_cfg(cfg, c, cfg.post_updates), init=sft, progress=False)[0], p)
+            save_actor(train_actor(d, actor_config(cfg, c, cfg.post_updates), init=sft, progress=False)[0], p)
         paths[cond] = cached(folder / actor_file(cond, screened), make, log)
     return paths
 
 # %% ../nbs/13_study.ipynb #06485174
-def _trial_block(args) -> pd.DataFrame:
-    "Trials of one actor on a block of seeds (a worker process)."
+def trial_block(args) -> pd.DataFrame:
+    "A worker's trials of one actor: args = (task, condition, actor path, frame of init_ids, asdict(cfg))."
     task, cond, path, block, cfg = args
     pol = ActorPolicy(load_actor(Path(path)), BlobEncoder(cfg["pixels"]), camera=tuple(cfg["cameras"]))  # on one torch thread
     records = rollout.run_trials(pol, task, block, condition=cond, image_every=cfg["image_every"], execute=cfg["execute"],
@@ -363,7 +371,7 @@ def stage_trials(task: str, cfg: StudyConfig, work: Path, roots: list, actors: d
                 blocks = [b for b in np.array_split(ids, max(1, cfg.workers)) if len(b)]
                 jobs = [(task, cond, str(path), pd.DataFrame({"init_id": b}), asdict(cfg)) for b in blocks]
                 if len(jobs) > 1 and pool is None: pool = mp.get_context("spawn").Pool(len(jobs))  # started once, for every condition left
-                parts = pool.map(_trial_block, jobs) if len(jobs) > 1 else [_trial_block(jobs[0])]
+                parts = pool.map(trial_block, jobs) if len(jobs) > 1 else [trial_block(jobs[0])]
                 df = pd.concat(parts, ignore_index=True)
                 df["trial"] = np.arange(1, len(df) + 1)
                 df.to_csv(p, index=False)

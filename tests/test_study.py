@@ -189,7 +189,7 @@ def test_a_screened_selection_equal_to_an_ablation_shares_its_actor_and_trials(s
     assert not [m for m in logs if "weight_screened" in m and ".pt" in m]       # no actor of its own: not made, not cached
     for f in (d / "work" / "transfer").glob("trials-*/weight_screened-sarsa*.csv*"): f.unlink()  # resumed: the twin's cached
     def no_rollout(*a): raise AssertionError("a trial ran: the screened condition's twin was cached")
-    monkeypatch.setattr(st, "_trial_block", no_rollout)
+    monkeypatch.setattr(st, "trial_block", no_rollout)
     again = run_study(tiny_study(), d / "outsc2", d / "work", log=logs.append)["trials"]
     c = again[again.condition == SCREENED].set_index("init_id").sort_index()
     pd.testing.assert_frame_equal(c[["progress", "success", "completed"]], b[["progress", "success", "completed"]])

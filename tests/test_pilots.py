@@ -1,0 +1,39 @@
+"""The pilot drivers (pilots/) at CI size: they run on the study's own stages, cache under its keys, and pair their trials."""
+import sys
+from dataclasses import replace
+from pathlib import Path
+import pandas as pd
+import pytest
+pytest.importorskip("gym_aloha")
+from advguide import study
+sys.path.insert(0, str(Path(__file__).parents[1] / "pilots"))
+import oracle_cause, post_training, regime  # noqa: E402
+
+def test_regime_pilot_counts_rollouts_and_caches_under_the_study_keys(tmp_path, monkeypatch):
+    base = study.tiny_study()
+    res = regime.rollouts_of("transfer", 0, {"n_demo": 3}, work=tmp_path, base=base, log=lambda m: None)
+    assert res["n"] == base.n_rollout and 0 <= res["success"] <= res["n"] and sum(res["max_completed"].values()) == res["n"]
+    cfg = study.task_config(replace(base, task_settings=(("transfer", {"n_demo": 3}),)), "transfer")
+    assert study.stage_path(tmp_path / "transfer", cfg, "demo").exists()                  # where make study looks
+    def no_rollout(*a, **k): raise AssertionError("an episode was collected again")
+    monkeypatch.setattr(study, "collect_episodes", no_rollout)
+    assert regime.rollouts_of("transfer", 0, {"n_demo": 3}, work=tmp_path, base=base, log=lambda m: None) == res
+
+def test_oracle_cause_pilot_trains_its_variants_and_pairs_every_trial(tmp_path):
+    out, work, logs = tmp_path / "out", tmp_path / "work", []
+    out.mkdir()
+    files = oracle_cause.run_seed(8, out, work, base=study.tiny_study(), n_trials=3, log=logs.append)
+    assert list(files) == ["SFT Init", *oracle_cause.ACTORS]
+    ids = study.seeds(replace(study.tiny_study(), seed=8), "trial", 3).tolist()
+    for f in files.values(): assert pd.read_csv(f).init_id.tolist() == ids                  # the same initial conditions
+    nets = {n: (work / "pilots" / f"oracle_cause-s8-{n}.pt").read_bytes() for n in oracle_cause.ACTORS}
+    assert len(set(nets.values())) == len(nets)                                              # four different actors
+    res = oracle_cause.report(out, seeds=(8,), n_boot=200)
+    assert len(res) == 2 * len(oracle_cause.PAIRS) and (res.n_pairs == 3).all()
+    assert ((res.low <= res.pooled + 1e-12) & (res.pooled <= res.high + 1e-12)).all()
+    assert (res["seed 8"] - res.pooled).abs().max() < 1e-12                               # one seed: its mean is the pool's
+
+def test_post_training_pilot_ran_the_study_transfer_settings_with_each_variant():
+    v = {k: post_training.cfg_of(k) for k in post_training.VARIANTS}
+    assert {(c.n_demo, c.sft_updates, c.seed) for c in v.values()} == {(300, 12000, 7)}       # the study's transfer, seed 7
+    assert [(c.n_rollout, c.n_takeover, c.post_updates) for c in v.values()] == [(30, 30, 1500), (30, 30, 4000), (100, 100, 4000)]
