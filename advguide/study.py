@@ -13,13 +13,13 @@ from .core import requires
 
 # %% auto #0
 __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS',
-           'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'StudyConfig', 'tiny_study', 'seeds',
-           'stage_key', 'stage_path', 'task_config', 'diagnose', 'select_construction', 'oracle_advantage',
-           'regime_check', 'collect_episodes', 'actor_config', 'stage_sft', 'stage_data', 'critic_config',
-           'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin', 'stage_actors', 'trial_block',
-           'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'settings_diff', 'run_seed',
-           'seed_level', 'seed_table', 'pool_seeds', 'trial_findings', 'regime_before_trials', 'regime_tasks',
-           'findings']
+           'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'CONTROL_PAIRS', 'StudyConfig',
+           'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose', 'select_construction',
+           'oracle_advantage', 'regime_check', 'collect_episodes', 'actor_config', 'stage_sft', 'stage_data',
+           'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin', 'stage_actors',
+           'trial_block', 'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'settings_diff',
+           'run_seed', 'seed_level', 'seed_table', 'pool_seeds', 'paired_rows', 'paired_differences', 'trial_findings',
+           'contrast_seeds', 'regime_before_trials', 'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -493,7 +493,7 @@ def seed_table(trials: pd.DataFrame, n_boot: int = 2000, seed: int = 0) -> pd.Da
 def pool_seeds(out_dir="data/sim",  # the folder with seed-<k>/ subfolders
                seeds=None,  # the seeds to pool; None: every seed-<k>/ present
                n_boot: int = 2000, seed: int = 0) -> dict:
-    "Stack the per-seed outputs (a `seed` column), add `seeds.csv` and write them to `out_dir`."
+    "Stack the per-seed outputs (a `seed` column), add `seeds.csv` and `contrasts.csv` and write them to `out_dir`."
     out = Path(out_dir)
     have = sorted(int(p.name.split("-")[1]) for p in out.glob("seed-*") if (p / "trials.csv").exists())
     seeds = have if seeds is None else list(seeds)
@@ -512,12 +512,24 @@ def pool_seeds(out_dir="data/sim",  # the folder with seed-<k>/ subfolders
     tr = res["trials"]
     res["trials"] = load_trials(tr.assign(trial=tr.seed * 100_000 + tr.trial), conditions=STUDY_CONDITIONS)   # ids unique over seeds
     res["seeds"] = seed_table(res["trials"], n_boot, seed)
+    res["contrasts"] = contrast_seeds(res["trials"], n_boot=n_boot, seed=seed)
     for k, df in res.items():
         with atomic_path(out / f"{k}.csv") as tmp: df.to_csv(tmp, index=False)
     return res
 
 # %% ../nbs/13_study.ipynb #099a524e
 TRIAL_FINDINGS = (("Weight", "Filter"), ("Filter", "DAgger"), ("DAgger", "SFT Init"), ("Weight", "SFT-continued"))  # a beats b
+
+def paired_rows(trials: pd.DataFrame, a: str, b: str, task: str) -> pd.DataFrame:
+    "The trials of conditions `a` and `b` on `task` at the initial conditions both ran (the shared prefix of the schedule)."
+    d = trials[(trials.task == task) & trials.condition.isin([a, b])]
+    common = set(d.init_id[d.condition == a]) & set(d.init_id[d.condition == b])
+    return d[d.init_id.isin(common)]
+
+def paired_differences(rows: pd.DataFrame, a: str, b: str, metric: str) -> pd.Series:
+    "a − b in `metric` per (seed, init_id) pair of `paired_rows`."
+    w = rows.pivot_table(index=["seed", "init_id"], columns="condition", values=metric, aggfunc="mean")
+    return w[a] - w[b]
 
 def trial_findings(trials: pd.DataFrame,  # validated trial records, with `init_id` (and `seed`: pooled seeds)
                    pairs=TRIAL_FINDINGS,  # the (a, b) findings "a beats b"
@@ -529,12 +541,10 @@ def trial_findings(trials: pd.DataFrame,  # validated trial records, with `init_
     for (a, b), m in itertools.product(pairs, metrics):
         cells = []
         for t in tasks:
-            d = tr[(tr.task == t) & tr.condition.isin([a, b])]
-            common = set(d.init_id[d.condition == a]) & set(d.init_id[d.condition == b])
-            d = d[d.init_id.isin(common)]                                         # the shared prefix of the schedule
+            d = paired_rows(tr, a, b, t)
             pt = paired_test(d, a, b, m, t)
-            w = d.pivot_table(index=["seed", "init_id"], columns="condition", values=m, aggfunc="mean")
-            ci = hierarchical_mean((w[a] - w[b]).to_numpy(), w.index.get_level_values("seed").to_numpy(), n_boot, level, seed)
+            x = paired_differences(d, a, b, m)
+            ci = hierarchical_mean(x.to_numpy(), x.index.get_level_values("seed").to_numpy(), n_boot, level, seed)
             cells.append(dict(task=t, diff=ci.stat, low=ci.low, high=ci.high, p=pt["p"], n_pairs=pt["n_pairs"]))
         c = pd.DataFrame(cells)
         text = "; ".join(f"{r.task} {r.diff:+.3f} [{r.low:+.3f}, {r.high:+.3f}] p={r.p:.3g} ({r.n_pairs} pairs)" for r in c.itertuples())
@@ -543,6 +553,26 @@ def trial_findings(trials: pd.DataFrame,  # validated trial records, with `init_
     out = pd.DataFrame(rows)
     out["p_holm"] = holm(out.p.to_numpy())
     return out.assign(holds=out.ci_above_zero & (out.p_holm < 0.05))
+
+# %% ../nbs/13_study.ipynb #01814edc
+CONTROL_PAIRS = (("Weight · Oracle", "SFT Init"), ("SFT-continued", "SFT Init"), ("Weight · Oracle", "SFT-continued"))
+
+def contrast_seeds(trials: pd.DataFrame,  # validated trial records with `init_id` (and `seed`: pooled seeds)
+                   pairs=CONTROL_PAIRS + TRIAL_FINDINGS,  # the (a, b) differences a − b (pairs whose conditions ran)
+                   metrics=("progress", "success"), n_boot: int = 2000, seed: int = 0, level: float = 0.95,
+                  ) -> pd.DataFrame:
+    "Per task, pair and metric: each seed's paired mean difference a − b beside the pooled one with its CI (seeds, then pairs)."
+    tr = trials if "seed" in trials.columns else trials.assign(seed=0)
+    have, rows, k = [p for p in pairs if set(p) <= set(tr.condition)], [], tr.seed.nunique()
+    for (a, b), m, t in itertools.product(have, metrics, pd.unique(tr.task)):
+        x = paired_differences(paired_rows(tr, a, b, t), a, b, m)
+        if not len(x): continue
+        sd = x.index.get_level_values("seed").to_numpy()
+        key = dict(task=t, a=a, b=b, metric=m)
+        rows += [key | dict(seed=str(g), n_pairs=int((sd == g).sum()), diff=float(x[sd == g].mean())) for g in pd.unique(sd)]
+        ci = hierarchical_mean(x.to_numpy(), sd, n_boot, level, seed)
+        rows.append(key | dict(seed="pooled", n_pairs=len(x), diff=ci.stat, low=ci.low, high=ci.high, seed_level=seed_level(k)))
+    return pd.DataFrame(rows, columns=["task", "a", "b", "metric", "seed", "n_pairs", "diff", "low", "high", "seed_level"])
 
 # %% ../nbs/13_study.ipynb #484d0b2f
 def regime_before_trials(regime: pd.DataFrame) -> pd.DataFrame:

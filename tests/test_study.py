@@ -152,6 +152,10 @@ def test_seeds_are_pooled_with_a_seed_level_ci(study, tmp_path):
     assert np.isclose(w.loc["pooled", "mean"], (w.loc["0", "mean"] + 1.0) / 2) and w.loc["pooled"].seed_level.startswith("coarse: 2 seeds")
     assert w.loc["pooled", "low"] <= w.loc["0", "mean"] + 1e-9                     # the CI spans the seeds
     for f in ("rq1", "eta2", "screening", "horizon", "regime"): assert set(pd.read_csv(out / f"{f}.csv").seed) == {0, 1}
+    ct = pd.read_csv(out / "contrasts.csv", dtype={"seed": str})                      # paired differences, each seed and pooled
+    wf = ct[(ct.a == "Weight") & (ct.b == "Filter") & (ct.metric == "progress") & (ct.task == "transfer")].set_index("seed")
+    assert list(wf.index) == ["0", "1", "pooled"] and wf.loc["1", "diff"] == 1.0 and wf.loc["pooled", "n_pairs"] == 4
+    assert np.isclose(wf.loc["pooled", "diff"], wf.loc[["0", "1"], "diff"].mean()) and {("Weight · Oracle", "SFT-continued")} <= set(zip(ct.a, ct.b))
     with pytest.raises(ValueError, match="make study SEED=k"): pool_seeds(out, seeds=[0, 2])
 
 def test_regime_check_stops_before_stage_three(study):
