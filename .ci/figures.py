@@ -14,8 +14,9 @@ and the path of its executed copy (exit status 1). `make figures` runs this with
 After the default runs come the simulated study's renderings, one for each input of it that exists under data/sim/
 (or --sim-dir): rq1_diagnostics from rq1.csv (results_csv, name sim_rq1_diagnostics), table2_eta2 from eta2.csv
 (pipeline_eta2, pipeline_name sim_table2_eta2) and table3_policy from trials.csv (trials_csv, name sim_table3_policy),
-into figures/sim_*; executed copies figures/_runs/sim_<notebook>.ipynb. The ablation notebook's defaults already read
-data/sim/ (it writes figures/ablation.* there, nothing without them); with another --sim-dir it gets a run of its own.
+into figures/sim_*; executed copies figures/_runs/sim_<notebook>.ipynb. The ablation and controls notebooks' defaults
+already read data/sim/ (they write figures/ablation.* and figures/sim_controls.* from it, nothing without it); with
+another --sim-dir each gets a run of its own.
 Single-valued -p parameters apply to these runs too; a sweep runs no sim renderings."""
 import argparse, ast, itertools, os, sys, time
 from pathlib import Path
@@ -26,7 +27,9 @@ SIM_DIR = ROOT / "data" / "sim"
 SIM = (("rq1_diagnostics", {"results_csv": "rq1.csv"}, {"name": "sim_rq1_diagnostics"}),
        ("table2_eta2", {"pipeline_eta2": "eta2.csv"}, {"pipeline_name": "sim_table2_eta2"}),
        ("table3_policy", {"trials_csv": "trials.csv"}, {"name": "sim_table3_policy"}),
-       ("ablation", {"trials_csv": "trials.csv", "ablation_csv": "ablation.csv"}, {}))  # notebook, {parameter: input file}, fixed parameters
+       ("ablation", {"trials_csv": "trials.csv", "ablation_csv": "ablation.csv"}, {}),
+       ("controls", {"contrasts_csv": "contrasts.csv"}, {}))  # notebook, {parameter: input file}, fixed parameters
+READ_SIM = ("ablation", "controls")  # the notebooks whose defaults read data/sim/: their default run is a sim rendering
 
 def value(s: str):
     "A command-line parameter value: a Python literal (2000, 0.5, None, True, 'x') or else the string itself."
@@ -72,7 +75,7 @@ def sim_plan(nbs: list, grid: list, runs_dir: Path, sim_dir: Path) -> tuple[list
     fixed, runs, notes = {k: v[0] for k, v in grid}, [], []
     for nb in nbs:
         for stem, inputs, params in SIM:
-            if nb.stem != stem or (stem == "ablation" and sim_dir.resolve() == SIM_DIR.resolve()): continue   # ablation: its defaults read data/sim
+            if nb.stem != stem or (stem in READ_SIM and sim_dir.resolve() == SIM_DIR.resolve()): continue   # its defaults read data/sim
             files = {k: sim_dir / f for k, f in inputs.items()}
             gone = [shown(f) for f in files.values() if not f.is_file()]
             if gone:
@@ -130,8 +133,8 @@ def main(argv=None):
     nbs = notebooks(a.only)
     if a.no_sim and a.sim_only: ap.error("--no-sim and --sim-only exclude each other")
     runs = plan(nbs, grid, a.runs_dir.resolve())
-    if a.sim_only:                                  # the ablation notebook's default run is itself a sim rendering (it reads data/sim)
-        runs = [r for r in runs if r[0].stem == "ablation" and a.sim_dir.resolve() == SIM_DIR.resolve()]
+    if a.sim_only:                                  # the default runs of READ_SIM are themselves sim renderings (they read data/sim)
+        runs = [r for r in runs if r[0].stem in READ_SIM and a.sim_dir.resolve() == SIM_DIR.resolve()]
     if not a.no_sim:
         sim, notes = sim_plan(nbs, grid, a.runs_dir.resolve(), a.sim_dir)
         runs += sim

@@ -18,7 +18,7 @@ __all__ = ['CALIBRATIONS', 'CRITICS', 'ADVANTAGES', 'DIAGNOSTICS', 'DIAGNOSTIC_L
            'config_name', 'palette', 'set_style', 'save_figure', 'bold_cells', 'to_latex', 'Table', 'save_csv',
            'save_table', 'plot_table', 'table2', 'per_seed_columns', 'trial_intervals', 'interval_text', 'table3',
            'with_column', 'reported_ranges', 'plot_rq1', 'strip', 'sample_strips', 'ablation_diagnostics',
-           'ablation_labels', 'plot_ablation', 'plot_overview', 'figures_root']
+           'ablation_labels', 'plot_ablation', 'plot_contrasts', 'plot_overview', 'figures_root']
 
 # %% ../nbs/11_figures.ipynb #38abee99r
 requires("notebooks", "matplotlib", "seaborn", user=__name__)
@@ -628,6 +628,40 @@ def plot_ablation(cells: pd.DataFrame,  # tidy trial outcomes: condition, metric
     labs.append("construction | calibration")
     fig.tight_layout(rect=(0, 0, 1, 0.9), h_pad=0.3)
     fig.legend(handles, labs, loc="upper center", ncol=(len(labs) + 1) // 2, frameon=False, bbox_to_anchor=(0.5, 1.0), fontsize=7)
+    return fig
+
+# %% ../nbs/11_figures.ipynb #f9e6f20e
+def plot_contrasts(ct: pd.DataFrame,  # task, a, b, metric, seed ("0", "1", ... and "pooled"), diff [, low, high]: contrasts.csv
+                   pairs=None,  # the (a, b) rows in order (those present); default: as in `ct`
+                   metrics=("progress", "success"),  # the panel columns
+                   panel_size=(2.6, 0.32),  # width of a panel, height per row (inches)
+                  ):
+    "Paired differences a − b per task and metric: each seed's (grey) and the pooled one with its CI (black), zero dashed."
+    for c in ("task", "a", "b", "metric", "seed", "diff", "low", "high"):
+        if c not in ct.columns: raise ValueError(f"plot_contrasts: missing column {c!r} (contrasts.csv from pool_seeds has it)")
+    ct = ct.assign(seed=ct.seed.astype(str))
+    have = list(dict.fromkeys(zip(ct.a, ct.b)))
+    pairs = have if pairs is None else [tuple(p) for p in pairs if tuple(p) in have]
+    if not pairs: raise ValueError(f"plot_contrasts: none of the pairs is in the table; it has {have[:4]}")
+    if not (ct.seed == "pooled").any(): raise ValueError("plot_contrasts: no 'pooled' rows (pool the seeds first: pool_seeds)")
+    tasks, y = list(dict.fromkeys(ct.task)), {p: i for i, p in enumerate(pairs)}
+    fig, axes = plt.subplots(len(tasks), len(metrics), figsize=(panel_size[0] * len(metrics), panel_size[1] * len(pairs) * len(tasks) + 1.0),
+                             sharey=True, squeeze=False)
+    for (i, t), (j, m) in itertools.product(enumerate(tasks), enumerate(metrics)):
+        ax, d = axes[i, j], ct[(ct.task == t) & (ct.metric == m) & [(a, b) in y for a, b in zip(ct.a, ct.b)]]
+        rows = d.assign(y=[y[(a, b)] for a, b in zip(d.a, d.b)])
+        per, pool = rows[rows.seed != "pooled"], rows[rows.seed == "pooled"]
+        ax.axvline(0, color="0.35", ls="--", lw=0.8)
+        ax.scatter(per["diff"], per.y, s=9, color=_CB["grey"], zorder=2, label="one seed")
+        ax.errorbar(pool["diff"], pool.y, xerr=[pool["diff"] - pool.low, pool.high - pool["diff"]], fmt="o", ms=3.5, color="black",
+                    elinewidth=1.1, capsize=2, zorder=3, label="pooled, 95% CI")
+        ax.set_title(f"{t}: {m}", fontsize=8)
+        ax.set_xlabel("difference a − b")
+    axes[0, 0].set_yticks(range(len(pairs)), [f"{a} − {b}" for a, b in pairs])
+    axes[0, 0].invert_yaxis()
+    handles, labs = axes[0, 0].get_legend_handles_labels()
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    fig.legend(handles, labs, loc="upper center", ncol=2, frameon=False, bbox_to_anchor=(0.5, 1.0), fontsize=7)
     return fig
 
 # %% ../nbs/11_figures.ipynb #a4bede46

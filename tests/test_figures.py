@@ -11,8 +11,8 @@ from advguide.figures import ABLATIONS, CONFIGS, CALIBRATIONS
 from advguide.trials import TASKS, CONDITIONS, paper_root, round_half_up, wilson
 
 ROOT = Path(__file__).resolve().parents[1]
-NOTEBOOKS = ("table2_eta2", "table3_policy", "rq1_diagnostics", "sample_contrast", "overview", "ablation")
-DEFAULT_RUNS = NOTEBOOKS[:5]  # ablation's defaults read data/sim, which may or may not exist: tested on fake data below
+NOTEBOOKS = ("table2_eta2", "table3_policy", "rq1_diagnostics", "sample_contrast", "overview", "ablation", "controls")
+DEFAULT_RUNS = NOTEBOOKS[:5]  # ablation's and controls' defaults read data/sim, which may not exist: tested on fake data below
 _spec = importlib.util.spec_from_file_location("ci_figures", ROOT / ".ci" / "figures.py")
 runner = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(runner)  # .ci/figures.py: the same papermill settings as `make figures` (IPC kernel, its environment)
@@ -131,7 +131,7 @@ def test_sample_contrast_pairs(outputs):
     assert "mean advantage" in (outputs / "sample_contrast.tex").read_text()
 
 def fake_sim(d: Path, n_trials: int = 6) -> dict:
-    "Tiny CSVs in the data/sim schema under `d` (rq1, eta2, trials, ablation); returns their paths."
+    "Tiny CSVs in the data/sim schema under `d` (rq1, eta2, trials, ablation, contrasts); returns their paths."
     d.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(0)
     rq1 = pd.DataFrame([dict(task=t, critic=c, advantage=a, diagnostic=g, value=v, low=v - 0.05, high=v + 0.05, ci="bca", n_boot=500,
@@ -150,8 +150,14 @@ def fake_sim(d: Path, n_trials: int = 6) -> dict:
                              calibration=c.split(" · ")[1] if kind[c] == "calibration" else "Value",
                              R_int=0.6 + 0.02 * i, R_prog=0.8 + 0.01 * i + 0.05 * j, eta2=0.02 * (i + 1) + 0.01 * j)
                         for j, t in enumerate(SIM_TASKS) for i, c in enumerate(ABLATIONS)])
-    out = {n: d / f"{n}.csv" for n in ("rq1", "eta2", "trials", "ablation")}
-    for n, f in (("rq1", rq1), ("eta2", eta2), ("trials", trials), ("ablation", abl)): f.to_csv(out[n], index=False)
+    pairs = (("Weight · Oracle", "SFT Init"), ("SFT-continued", "SFT Init"), ("Weight", "Filter"))
+    con = pd.DataFrame([dict(task=t, a=a, b=b, metric=m, seed=sd, n_pairs=n_trials * (2 if sd == "pooled" else 1),
+                             diff=0.1 * i - 0.05 * j, low=0.1 * i - 0.2 if sd == "pooled" else np.nan,
+                             high=0.1 * i + 0.1 if sd == "pooled" else np.nan, seed_level="coarse: 2 seeds" if sd == "pooled" else "")
+                        for j, t in enumerate(SIM_TASKS) for i, (a, b) in enumerate(pairs) for m in ("progress", "success")
+                        for sd in ("0", "1", "pooled")])
+    out = {n: d / f"{n}.csv" for n in ("rq1", "eta2", "trials", "ablation", "contrasts")}
+    for n, f in (("rq1", rq1), ("eta2", eta2), ("trials", trials), ("ablation", abl), ("contrasts", con)): f.to_csv(out[n], index=False)
     return out
 
 @pytest.fixture(scope="module")
@@ -163,6 +169,7 @@ def sim(tmp_path_factory):
     execute("table2_eta2", d, pipeline_eta2=str(src["eta2"]), pipeline_name="sim_table2_eta2")
     execute("table3_policy", d, trials_csv=str(src["trials"]), name="sim_table3_policy", n_boot=200)
     execute("ablation", d, trials_csv=str(src["trials"]), ablation_csv=str(src["ablation"]), n_boot=200)
+    execute("controls", d, contrasts_csv=str(src["contrasts"]))
     return d, {k: pd.read_csv(v) for k, v in src.items()}
 
 def test_sim_rq1_from_results(sim):
@@ -234,6 +241,20 @@ def test_sim_ablation(sim):
     tex = (d / "ablation.tex").read_text()
     assert r"\label{fig:ablation}" in tex and r"$\eta^2$" in tex and "axis below" in tex and "higher is better" in tex
 
+def test_sim_controls(sim):
+    d, src = sim
+    check_figure(d, "sim_controls")
+    got = pd.read_csv(d / "sim_controls.csv")
+    want = src["contrasts"][src["contrasts"].seed.astype(str) == "pooled"].reset_index(drop=True)
+    pd.testing.assert_frame_equal(got[["task", "a", "b", "metric", "diff", "low", "high"]], want[["task", "a", "b", "metric", "diff", "low", "high"]])
+    tex = (d / "sim_controls.tex").read_text()
+    assert r"\label{fig:sim_controls}" in tex and "2 pipeline seeds" in tex and "seed level is coarse" in tex and "Reported, not judged" in tex
+
+def test_controls_without_the_study(tmp_path):
+    out = execute("controls", tmp_path, contrasts_csv=str(tmp_path / "none" / "contrasts.csv"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["_runs"]     # nothing written
+    assert "sim_controls not rendered: missing" in out.read_text()
+
 def test_ablation_without_the_study(tmp_path):
     out = execute("ablation", tmp_path, trials_csv=str(tmp_path / "none" / "trials.csv"))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["_runs"]     # nothing written
@@ -244,9 +265,10 @@ def test_runner_plans_the_sim_renderings(tmp_path):
     def run(*a): return subprocess.run([sys.executable, ".ci/figures.py", "--dry-run", "--sim-dir", str(tmp_path), *a],
                                        cwd=ROOT, capture_output=True, text=True, check=True)
     out = run("-p", "n_boot", "500").stdout.splitlines()
-    assert len(out) == len(NOTEBOOKS) + 4 and all("'n_boot': 500" in l for l in out)
+    assert len(out) == len(NOTEBOOKS) + 5 and all("'n_boot': 500" in l for l in out)
     sim = {l.split()[0]: l for l in out if "_runs/sim_" in l}
-    assert sorted(sim) == sorted(f"nbs/figures/{n}.ipynb" for n in ("rq1_diagnostics", "table2_eta2", "table3_policy", "ablation"))
+    assert sorted(sim) == sorted(f"nbs/figures/{n}.ipynb" for n in ("rq1_diagnostics", "table2_eta2", "table3_policy", "ablation", "controls"))
+    assert f"'contrasts_csv': '{tmp_path / 'contrasts.csv'}'" in sim["nbs/figures/controls.ipynb"]
     rq1 = sim["nbs/figures/rq1_diagnostics.ipynb"]
     assert f"'results_csv': '{tmp_path / 'rq1.csv'}'" in rq1 and "'name': 'sim_rq1_diagnostics'" in rq1
     assert "'pipeline_name': 'sim_table2_eta2'" in sim["nbs/figures/table2_eta2.ipynb"]
@@ -256,7 +278,7 @@ def test_runner_plans_the_sim_renderings(tmp_path):
     assert len(r.stdout.splitlines()) == 3 and "skipped, no" in r.stderr and "eta2.csv" in r.stderr
     assert len(run("--no-sim").stdout.splitlines()) == len(NOTEBOOKS)
     only = run("--sim-only").stdout.splitlines()                                       # make study's last step
-    assert len(only) == 3 and all("_runs/sim_" in l for l in only)                    # eta2.csv is gone: no sim table II
+    assert len(only) == 4 and all("_runs/sim_" in l for l in only)                    # eta2.csv is gone: no sim table II
     assert len(run("-p", "seed", "0", "1", "--only", "table3_policy").stdout.splitlines()) == 2   # a sweep: no sim renderings
 
 def test_runner_plans_a_sweep():
