@@ -15,11 +15,12 @@ from .core import requires
 __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS',
            'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'CONTROL_PAIRS', 'StudyConfig',
            'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose', 'select_construction',
-           'oracle_advantage', 'regime_check', 'collect_episodes', 'actor_config', 'stage_sft', 'stage_data',
-           'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin', 'stage_actors',
-           'trial_block', 'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'run_study', 'settings_diff',
-           'run_seed', 'seed_level', 'seed_table', 'pool_seeds', 'paired_rows', 'paired_differences', 'trial_findings',
-           'contrast_seeds', 'regime_before_trials', 'regime_tasks', 'findings']
+           'oracle_advantage', 'regime_check', 'collect_episodes', 'actor_config', 'stage_sft', 'stage_rollouts',
+           'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin',
+           'post_training_samples', 'stage_actors', 'trial_block', 'n_trials_of', 'stage_trials', 'ablation_rows',
+           'run_task', 'run_study', 'settings_diff', 'run_seed', 'seed_level', 'seed_table', 'pool_seeds',
+           'paired_rows', 'paired_differences', 'trial_findings', 'contrast_seeds', 'regime_before_trials',
+           'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -254,14 +255,17 @@ def stage_sft(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[Path,
         save_actor(train_actor(data, actor_config(cfg), progress=False)[0], p)
     return demo, load_actor(cached(stage_path(work, cfg, "sft", ".pt", [demo]), sft, log))
 
+def stage_rollouts(task: str, cfg: StudyConfig, work: Path, demo: Path, actor: Actor, kind: str, log=print) -> Path:
+    "The `kind` episodes (rollout: autonomous; takeover: with the operator) of the SFT `actor` of `task` (cached)."
+    n = {"rollout": cfg.n_rollout, "takeover": cfg.n_takeover}[kind]
+    pol = ActorPolicy(actor, BlobEncoder(cfg.pixels), camera=cfg.cameras)
+    make = lambda p: rollout.write_dataset(p, collect_episodes(task, cfg, kind, n, pol))
+    return cached(stage_path(work, cfg, kind, "", [demo]), make, log)
+
 def stage_data(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[list, Actor]:
     "Demonstrations, the SFT actor, rollouts and takeover rollouts of `task` (cached); returns (dataset roots, SFT actor)."
     demo, actor = stage_sft(task, cfg, work, log)
-    pol = ActorPolicy(actor, BlobEncoder(cfg.pixels), camera=cfg.cameras)
-    make = lambda p, k, n: rollout.write_dataset(p, collect_episodes(task, cfg, k, n, pol))
-    roll, take = (cached(stage_path(work, cfg, k, "", [demo]), lambda p, k=k, n=n: make(p, k, n), log)
-                  for k, n in (("rollout", cfg.n_rollout), ("takeover", cfg.n_takeover)))
-    return [demo, roll, take], actor
+    return [demo, *(stage_rollouts(task, cfg, work, demo, actor, k, log) for k in ("rollout", "takeover"))], actor
 
 # %% ../nbs/13_study.ipynb #efd2f15c
 def critic_config(cfg: StudyConfig, method: str) -> CriticConfig:
@@ -315,6 +319,13 @@ def screened_twin(screened: tuple) -> str | None:
     "The condition (Weight or an ablation) that trains with the screening's selection `screened`, if one does."
     return next((c for c in ("Weight", *ABLATIONS) if setting_of(c) == tuple(screened)), None)
 
+def post_training_samples(data, rows, z=None, demo_only: bool = False) -> ActorData:
+    "Post-training samples from `frame_samples`' (data, rows), each with its chunk's z; `demo_only`: the demonstrations."
+    src = np.asarray(data.sources)[data.source.numpy()]
+    d = ActorData(data.obs.numpy(), data.act.numpy(), data.mask.numpy(), human=data.human.numpy(),
+                  z=None if z is None else z[rows], source=src)
+    return d.subset(np.flatnonzero(src == "demo")) if demo_only else d
+
 def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, adv, outs, sft: Actor, log=print,
                  screened: tuple = REFERENCE) -> dict:  # screened: the screening's (critic, advantage, rule)
     "Paths of the trained actors of every condition (cached); the screened condition shares its twin's actor, if it has one."
@@ -328,9 +339,7 @@ def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, ad
             continue
         def make(p, cond=cond):
             (data, rows), z = samples(), condition_z(cond, adv, table, outs, screened, cfg.n)
-            d = ActorData(data.obs.numpy(), data.act.numpy(), data.mask.numpy(), human=data.human.numpy(),
-                          z=None if z is None else z[rows], source=np.asarray(data.sources)[data.source.numpy()])
-            if cond == "SFT-continued": d = d.subset(np.flatnonzero(np.asarray(data.sources)[data.source.numpy()] == "demo"))
+            d = post_training_samples(data, rows, z, demo_only=cond == "SFT-continued")
             c = {"DAgger": "dagger", "SFT-continued": "sft"}.get(cond) or cond.split(" ")[0].lower()
             save_actor(train_actor(d, actor_config(cfg, c, cfg.post_updates), init=sft, progress=False)[0], p)
         paths[cond] = cached(folder / actor_file(cond, screened), make, log)

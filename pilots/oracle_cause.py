@@ -11,10 +11,9 @@ per actor at held-out pipeline seeds 8 and 9.
 import argparse, json, time
 from dataclasses import asdict, replace
 from pathlib import Path
-import numpy as np
 import pandas as pd
 from advguide import rollout, study
-from advguide.actor import ActorData, frame_samples, save_actor, train_actor
+from advguide.actor import frame_samples, save_actor, train_actor
 from advguide.bootstrap import bootstrap_mean
 from advguide.core import cached
 from advguide.critic import critic_outputs, train_critic
@@ -48,13 +47,10 @@ def run_seed(seed: int, out: Path, work: Path = Path("data/sim/_work"), base: st
                         rollout_success=int(table[src_chunks == "rollout"].groupby("episode").success.first().sum()))))
     data, rows = frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride, cameras=cfg.cameras)
     z = study.condition_z("Weight · Oracle", None, table, outs, study.REFERENCE, cfg.n)
-    src = np.asarray(data.sources)[data.source.numpy()]
     paths = {"SFT Init": study.stage_path(work / TASK, cfg, "sft", ".pt", roots)}
     for name, (cond, _, demo_only, oracle) in ACTORS.items():
         def make(p, cond=cond, demo_only=demo_only, oracle=oracle):
-            d = ActorData(data.obs.numpy(), data.act.numpy(), data.mask.numpy(), human=data.human.numpy(),
-                          z=z[rows] if oracle else None, source=src)
-            if demo_only: d = d.subset(np.flatnonzero(src == "demo"))
+            d = study.post_training_samples(data, rows, z if oracle else None, demo_only)
             save_actor(train_actor(d, study.actor_config(cfg, cond, cfg.post_updates), init=sft, progress=False)[0], p)
         paths[name] = cached(work / "pilots" / f"oracle_cause-s{seed}-{name}.pt", make, log)       # not committed
     ids, files = study.seeds(cfg, "trial", n_trials), {}

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from advguide import rollout, study
-from advguide.actor import ActorData, frame_samples, save_actor, train_actor
+from advguide.actor import frame_samples, save_actor, train_actor
 from advguide.core import cached
 from advguide.embed import BlobEncoder
 from advguide.trials import contrast_table, load_trials, paired_test
@@ -36,9 +36,7 @@ def train(v: str, cond: str, cfg, roots, table, outs, sft, samples, work: Path) 
     def make(p):
         data, rows = samples()
         z = study.condition_z(cond, None, table, outs, study.REFERENCE, cfg.n)
-        d = ActorData(data.obs.numpy(), data.act.numpy(), data.mask.numpy(), human=data.human.numpy(),
-                      z=None if z is None else z[rows], source=np.asarray(data.sources)[data.source.numpy()])
-        if cond == "SFT-continued": d = d.subset(np.flatnonzero(np.asarray(data.sources)[data.source.numpy()] == "demo"))
+        d = study.post_training_samples(data, rows, z, demo_only=cond == "SFT-continued")
         c = "sft" if cond == "SFT-continued" else "weight"
         save_actor(train_actor(d, study.actor_config(cfg, c, cfg.post_updates), init=sft, progress=False)[0], p)
     return cached(work / "pilots" / f"post_training-{'sftc' if cond == 'SFT-continued' else 'oracle'}-{v}.pt", make, print)
@@ -77,10 +75,9 @@ def trials(work: Path, out: Path) -> pd.DataFrame:
     tr = pd.concat(runs, ignore_index=True)
     init, rows = tr[tr.actor == "SFT Init"], []
     for name in ACTORS:
-        d = pd.concat([init, tr[tr.actor == name]], ignore_index=True)
-        cond = d[d.actor == name].condition.iloc[0]
-        mine = d[d.actor == name]
-        d = load_trials(d.drop(columns="actor"), conditions=study.STUDY_CONDITIONS)
+        mine = tr[tr.actor == name]
+        cond = mine.condition.iloc[0]
+        d = load_trials(pd.concat([init, mine], ignore_index=True).drop(columns="actor"), conditions=study.STUDY_CONDITIONS)
         for metric in ("progress", "success"):
             c = contrast_table(d, metric, pairs=[(cond, "SFT Init")], paired=True, n_boot=10_000, seed=0)
             c = c[c.task == TASK].iloc[0]

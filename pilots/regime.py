@@ -8,10 +8,7 @@ import argparse, json, time
 from dataclasses import replace
 from pathlib import Path
 import pandas as pd
-from advguide import rollout, study
-from advguide.actor import ActorPolicy
-from advguide.core import cached
-from advguide.embed import BlobEncoder
+from advguide import study
 
 def rollouts_of(task: str,  # simulated task
                 seed: int,  # pipeline seed
@@ -23,9 +20,7 @@ def rollouts_of(task: str,  # simulated task
     own = {k: tuple(v) if isinstance(v, list) else v for k, v in own.items()}         # JSON lists: the settings' tuples
     cfg = study.task_config(replace(base or study.StudyConfig(), seed=seed, task_settings=((task, own),)), task)
     demo, actor = study.stage_sft(task, cfg, work / task, log)
-    pol = ActorPolicy(actor, BlobEncoder(cfg.pixels), camera=cfg.cameras)
-    make = lambda p: rollout.write_dataset(p, study.collect_episodes(task, cfg, "rollout", cfg.n_rollout, pol))
-    roll = cached(study.stage_path(work / task, cfg, "rollout", "", [demo]), make, log)      # stage_data's key
+    roll = study.stage_rollouts(task, cfg, work / task, demo, actor, "rollout", log)       # stage_data's, without takeovers
     meta = json.loads((Path(roll) / "meta" / "advguide_sim.json").read_text())
     done = pd.concat([pd.read_parquet(f, columns=["episode_index", "completed"]) for f in Path(roll).glob("data/*/*.parquet")])
     last = done.groupby("episode_index").completed.max().value_counts().sort_index()
