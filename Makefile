@@ -61,9 +61,11 @@ figures: $(STAMP)
 	$(VENV)/bin/python .ci/figures.py
 
 ## the simulated study from nothing (data, critics, calibration, actors, trials, its figures): writes data/sim/ and figures/sim_*, resumable;
-## SEED=k runs pipeline seed k alone (data/sim/seed-k/, one working session), then pools the seeds done so far
+## SEED=k runs pipeline seed k alone (data/sim/seed-k/, one working session), then pools the seeds done so far;
+## TASKS=transfer reruns that task alone, keeping the seed's other tasks' results (refused if their settings changed)
 .PHONY: study
 SEED ?=
+TASKS ?=
 study: $(STAMP)
-	MUJOCO_GL=egl PYTHONWARNINGS="ignore:IProgress not found" $(VENV)/bin/python .ci/study.py $(if $(SEED),--seed $(SEED))
+	MUJOCO_GL=egl PYTHONWARNINGS="ignore:IProgress not found" $(VENV)/bin/python .ci/study.py $(if $(SEED),--seed $(SEED)) $(if $(TASKS),--tasks $(TASKS))
 	$(VENV)/bin/python .ci/figures.py --sim-only

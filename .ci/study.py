@@ -2,6 +2,7 @@
 
     python .ci/study.py            # every pipeline seed of StudyConfig.seeds left to run, then pool (data/sim/sim_study.ipynb)
     python .ci/study.py --seed 1   # pipeline seed 1 alone, then pool the seeds done so far (data/sim/sim_study-seed-1.ipynb)
+    python .ci/study.py --seed 1 --tasks transfer   # rerun transfer alone, keeping seed 1's other tasks' results
     python .ci/study.py --dry-run  # print the papermill run, execute nothing
 
 The executed copy goes to data/sim/ (or --out-dir); the cached stages to <out-dir>/_work, so an interrupted run resumes.
@@ -14,9 +15,10 @@ from figures import KERNEL_ENV, ROOT, kernel_config  # noqa: E402  (the figures 
 
 NB = ROOT / "nbs" / "study" / "sim_study.ipynb"
 
-def plan(seed, out_dir: Path) -> tuple[dict, Path]:
+def plan(seed, out_dir: Path, tasks=None) -> tuple[dict, Path]:
     "The study notebook's parameters and its executed copy's path."
     params = {"out_dir": str(out_dir), "work_dir": str(out_dir / "_work")} | ({} if seed is None else {"seed": seed})
+    if tasks: params["overrides"] = {"tasks": list(tasks)}              # run_study keeps the other tasks' results (seed_tasks)
     return params, out_dir / ("sim_study.ipynb" if seed is None else f"sim_study-seed-{seed}.ipynb")
 
 def relative(x, prefix: str):
@@ -46,11 +48,13 @@ def relativise(path: Path, root: Path = ROOT) -> int:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--seed", type=int, help="the one pipeline seed to run (make study SEED=k); default every seed left")
+    ap.add_argument("--tasks", nargs="+", help="run only these tasks (make study TASKS=transfer); the seed's other tasks' "
+                    "results are kept when the settings they were made under are unchanged, else the run refuses")
     ap.add_argument("--out-dir", type=Path, default=Path("data/sim"), help="outputs (default data/sim, relative to the repository)")
     ap.add_argument("--dry-run", action="store_true", help="print the run and exit")
     a = ap.parse_args(argv)
     if a.seed is not None and a.seed < 0: ap.error(f"--seed {a.seed}: a pipeline seed is a whole number >= 0")
-    params, out = plan(a.seed, a.out_dir)
+    params, out = plan(a.seed, a.out_dir, a.tasks)
     print(f"{NB.relative_to(ROOT)} {params} -> {out}", flush=True)
     if a.dry_run: return
     import papermill as pm

@@ -13,14 +13,14 @@ from .core import requires
 
 # %% auto #0
 __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS',
-           'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'CONTROL_PAIRS', 'StudyConfig',
-           'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose', 'select_construction',
-           'oracle_advantage', 'regime_check', 'collect_episodes', 'actor_config', 'stage_sft', 'stage_rollouts',
-           'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin',
-           'post_training_samples', 'stage_actors', 'trial_block', 'n_trials_of', 'stage_trials', 'ablation_rows',
-           'run_task', 'run_study', 'settings_diff', 'run_seed', 'seed_level', 'seed_table', 'pool_seeds',
-           'paired_rows', 'paired_differences', 'trial_findings', 'contrast_seeds', 'regime_before_trials',
-           'regime_tasks', 'findings']
+           'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'KEEP_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'CONTROL_PAIRS',
+           'StudyConfig', 'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose',
+           'select_construction', 'oracle_advantage', 'regime_check', 'collect_episodes', 'actor_config', 'stage_sft',
+           'stage_rollouts', 'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file',
+           'screened_twin', 'post_training_samples', 'stage_actors', 'trial_block', 'n_trials_of', 'stage_trials',
+           'ablation_rows', 'run_task', 'run_study', 'settings_diff', 'seed_tasks', 'merge_tasks', 'run_seed',
+           'seed_level', 'seed_table', 'pool_seeds', 'paired_rows', 'paired_differences', 'trial_findings',
+           'contrast_seeds', 'regime_before_trials', 'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -29,6 +29,7 @@ requires("train", "torch", user=__name__)
 import torch
 from .core import atomic_path, cached, config_key, data_fingerprint, made_seconds, process_map, stage_timer
 from .embed import ChunkFeatures, BlobEncoder, chunk_obs
+from .data import DatasetError
 from .critic import CriticConfig, train_critic, critic_outputs
 from .advantage import CONFIGS, construct
 from .calibrate import RULES, calibrate_chunks
@@ -445,12 +446,13 @@ def run_study(cfg: StudyConfig | None = None,  # settings
               out_dir="data/sim",  # where the small outputs go
               work_dir="data/sim/_work",  # datasets, critics, actors, per-condition trials (resumable; not committed)
               log=print) -> dict:
-    "Run (or resume) the whole simulated study; returns the output frames."
+    "Run (or resume) the simulated study of `cfg.tasks`; keeps the other tasks' results in `out_dir` (`seed_tasks`)."
     from datasets.utils.logging import disable_progress_bar
     disable_progress_bar()                                                           # lerobot's per-episode "Map" bars
     cfg, out, t0 = cfg or StudyConfig(), Path(out_dir), time.time()
     for t in cfg.tasks: sim.check_task(t)
     if not cfg.tasks or len(set(cfg.tasks)) < len(cfg.tasks): raise ValueError(f"tasks: need distinct task names, got {cfg.tasks}")
+    tasks = seed_tasks(out, cfg)                                                     # refuses before any stage runs
     procs = min(cfg.workers, len(cfg.tasks))
     sub = replace(cfg, workers=max(1, cfg.workers // procs))                         # the workers left for trials
     jobs = [(t, sub if procs > 1 else cfg, str(work_dir)) for t in cfg.tasks]
@@ -458,6 +460,7 @@ def run_study(cfg: StudyConfig | None = None,  # settings
     res = {k: pd.concat([p[k] for p in parts], ignore_index=True) for k in parts[0]}
     wall = pd.DataFrame([dict(task="all", stage="wall", made_s=np.nan, run_s=time.time() - t0)])
     res["timings"] = pd.concat([res["timings"], wall], ignore_index=True)
+    if tasks != tuple(cfg.tasks): res, cfg = merge_tasks(out, res, tasks, tuple(cfg.tasks)), replace(cfg, tasks=tasks)
     for k, df in res.items():
         with atomic_path(out / (f"{k}.parquet" if k == "advantages" else f"{k}.csv")) as tmp:
             df.to_parquet(tmp) if k == "advantages" else df.to_csv(tmp, index=False)
@@ -473,6 +476,43 @@ def settings_diff(configs: dict) -> dict:
     val = lambda c, k: json.dumps(c.get(k, "<missing>"), sort_keys=True)
     return {k: {sd: c.get(k, "<missing>") for sd, c in configs.items()} for k in keys
             if len({val(c, k) for c in configs.values()}) > 1}
+
+# %% ../nbs/13_study.ipynb #277aab5c
+KEEP_ANY = POOL_ANY + ("tasks",)  # settings a kept task's rows may have been made under differently
+
+def seed_tasks(out: Path,  # a seed's output folder (it may hold an earlier run's outputs and config.json)
+               cfg: StudyConfig) -> tuple:
+    "The tasks `out` holds after a run of `cfg`: the ones it holds, then `cfg`'s; refuses when a kept task's settings changed."
+    f = Path(out) / "config.json"
+    old = json.loads(f.read_text()) if f.is_file() else {}
+    keep = [t for t in old.get("tasks", []) if t not in cfg.tasks]
+    if not keep: return tuple(cfg.tasks)
+    prev = StudyConfig(**{k: v for k, v in old.items() if k in StudyConfig.__dataclass_fields__})
+    for t in keep:
+        then, now = asdict(task_config(prev, t)), asdict(task_config(cfg, t))
+        then |= {k: "<missing>" for k in now if k not in old}                        # made before the setting existed
+        diff = {k: (then[k], now[k]) for k in now if k not in KEEP_ANY and json.dumps(then[k]) != json.dumps(now[k])}
+        if diff:
+            raise ValueError(f"run_study: {f} says {t}'s results there were made under other settings than this run gives "
+                             f"{t} ({{setting: (then, now)}}: {diff}); run {t} too (tasks={(*cfg.tasks, t)}) or use another out_dir")
+    return tuple(old["tasks"]) + tuple(t for t in cfg.tasks if t not in old["tasks"])
+
+# %% ../nbs/13_study.ipynb #afa11794
+def merge_tasks(out: Path,  # the seed's output folder, holding the kept tasks' rows
+                res: dict,  # this run's frames, by output name
+                tasks: tuple,  # the tasks the merged outputs hold, in order (`seed_tasks`)
+                ran: tuple) -> dict:  # the tasks this run ran
+    "This run's frames with the other `tasks`' rows read from `out`: task by task in order, then the rows of no task."
+    merged = {}
+    for k, df in res.items():
+        p = Path(out) / (f"{k}.parquet" if k == "advantages" else f"{k}.csv")
+        if not p.is_file():
+            raise DatasetError(f"merge_tasks: {p} is missing, so the rows of {[t for t in tasks if t not in ran]} cannot be kept; "
+                               f"run every task (tasks={tasks})")
+        old = pd.read_parquet(p) if k == "advantages" else pd.read_csv(p)
+        parts = [df[df.task == t] if t in ran else old[old.task == t] for t in tasks] + [df[~df.task.isin(tasks)]]
+        merged[k] = pd.concat([x for x in parts if len(x)] or [df.iloc[:0]], ignore_index=True)
+    return merged
 
 # %% ../nbs/13_study.ipynb #b2c4a5f7
 def run_seed(cfg: StudyConfig, seed: int, out_dir="data/sim", work_dir="data/sim/_work", log=print) -> dict:

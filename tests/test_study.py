@@ -1,5 +1,6 @@
 """The simulated study end to end at CI size: every output well-formed, stages resumable, findings computed from the numbers."""
 import json, os, shutil, signal, subprocess, sys, time
+from dataclasses import replace
 import numpy as np
 import pandas as pd
 import pytest
@@ -220,6 +221,37 @@ def test_tasks_run_in_parallel_processes(study):
     assert set(tm.task) == {"transfer", "insertion", "all"}
     with pytest.raises(ValueError, match="unknown task"): run_study(tiny_study(tasks=("transfer", "folding"), workers=2), d / "x", d / "work")
 
+def test_a_one_task_rerun_keeps_the_other_tasks_results(study):
+    """After a setting of transfer's own changes, a transfer-only run into a seed folder of both tasks reruns transfer and
+    keeps insertion's rows and settings (`make study SEED=k TASKS=transfer`); it refuses, before any stage, when a
+    setting insertion depends on changed too."""
+    d, _, _ = study
+    both = tiny_study(tasks=("transfer", "insertion"), workers=2)
+    if not (d / "out2" / "config.json").is_file(): run_study(both, d / "out2", d / "work", log=lambda m: None)
+    seed = d / "keep"
+    shutil.copytree(d / "out2", seed)
+    rerun = replace(both, tasks=("transfer",), workers=1, task_settings=(("transfer", {"n_trials": 3}),))
+    again = run_study(rerun, seed, d / "work", log=lambda m: None)
+    conf = json.loads((seed / "config.json").read_text())
+    assert conf["tasks"] == ["transfer", "insertion"] and conf["task_settings"] == [["transfer", {"n_trials": 3}]]
+    tr = pd.read_csv(seed / "trials.csv")
+    assert list(tr.task.unique()) == ["transfer", "insertion"] and len(again["trials"]) == len(tr)
+    n = tr.groupby(["task", "condition"]).size()
+    assert n["transfer"][list(MAIN)].eq(3).all() and n["insertion"][list(MAIN)].eq(2).all()
+    for f in ("rq1", "eta2", "trials", "ablation", "horizon", "screening", "regime", "vlm"):
+        old, new = pd.read_csv(d / "out2" / f"{f}.csv"), pd.read_csv(seed / f"{f}.csv")
+        pd.testing.assert_frame_equal(new[new.task == "insertion"].reset_index(drop=True),
+                                      old[old.task == "insertion"].reset_index(drop=True), obj=f)   # insertion's rows kept as made
+    adv = pd.read_parquet(seed / "advantages.parquet")
+    assert list(adv.task.unique()) == ["transfer", "insertion"]
+    tm = pd.read_csv(seed / "timings.csv")
+    assert tm.task.tolist()[-1] == "all" and (tm.task == "insertion").sum() == 5
+    logs = []
+    with pytest.raises(ValueError, match="insertion's results there were made under other settings.*n_trials"):
+        run_study(replace(rerun, n_trials=4), seed, d / "work", log=logs.append)
+    assert not logs                                                                       # refused before any stage ran
+    assert json.loads((seed / "config.json").read_text()) == conf                        # and wrote nothing
+
 def even_segments(body) -> tuple:
     "A VLM's reply that splits the episode in the prompt evenly into the task's sub-tasks."
     import re
@@ -348,6 +380,9 @@ def test_make_study_runner_passes_only_the_notebooks_parameters():
     assert one.stdout.strip().endswith("data/sim/sim_study-seed-1.ipynb")
     assert "seed" not in eval(run().stdout.split(" ", 1)[1].rsplit(" -> ", 1)[0])            # every seed left
     assert run("--seed", "-1").returncode != 0
+    one = run("--seed", "1", "--tasks", "transfer")                                        # make study SEED=1 TASKS=transfer
+    params = eval(one.stdout.split(" ", 1)[1].rsplit(" -> ", 1)[0])
+    assert set(params) <= declared and params["overrides"] == {"tasks": ["transfer"]} and params["seed"] == 1, params
 
 def test_make_study_makes_the_executed_copys_paths_relative(tmp_path):
     """The executed study notebook is committed: .ci/study.py removes the checkout's absolute path from what the run
