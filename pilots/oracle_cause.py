@@ -35,10 +35,12 @@ def iql(task: str, cfg: study.StudyConfig, work: Path, roots: list, table: pd.Da
         critic_outputs(critic).to_parquet(p)
     return {"IQL": pd.read_parquet(cached(study.stage_path(work, cfg, "critics", "", roots) / "iql.parquet", make, log))}
 
+AT_PILOT = (("transfer", {"n_demo": 300, "sft_updates": 12000}),)  # transfer's own settings when pilots 5 and 6 ran
+
 def run_seed(seed: int, out: Path, work: Path = Path("data/sim/_work"), base: study.StudyConfig | None = None,
              n_trials: int = N_TRIALS, log=print) -> dict:
     "Seed `seed`'s actors (in `work`) and paired trial files (in `out`), cached; returns {actor name: trial csv}."
-    cfg = study.task_config(replace(base or study.StudyConfig(), seed=seed), TASK)
+    cfg = study.task_config(replace(base or study.StudyConfig(task_settings=AT_PILOT), seed=seed), TASK)
     roots, sft = study.stage_data(TASK, cfg, work / TASK, log)
     table = rollout.load_sim(roots)
     outs = iql(TASK, cfg, work / TASK, roots, table, log)

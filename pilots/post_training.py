@@ -19,7 +19,7 @@ from advguide.actor import frame_samples, save_actor, train_actor
 from advguide.core import cached
 from advguide.embed import BlobEncoder
 from advguide.trials import contrast_table, load_trials, paired_test
-from oracle_cause import iql
+from oracle_cause import AT_PILOT, iql  # both pilots ran at transfer's settings then
 
 TASK, SEED = "transfer", 7
 VARIANTS = {"V0": dict(n_rollout=30, n_takeover=30, post_updates=1500),
@@ -29,7 +29,7 @@ ACTORS = ("oracle-V0", "oracle-V1", "oracle-V2", "sftc-V1")
 
 def cfg_of(v: str) -> study.StudyConfig:
     "The study's transfer settings (at 300 demonstrations and 12,000 SFT updates) with variant `v`'s."
-    return replace(study.task_config(replace(study.StudyConfig(), seed=SEED), TASK), **VARIANTS[v])
+    return replace(study.task_config(replace(study.StudyConfig(), seed=SEED, task_settings=AT_PILOT), TASK), **VARIANTS[v])
 
 def train(v: str, cond: str, cfg, roots, table, outs, sft, samples, work: Path) -> Path:
     "The study's post-training of one condition (Weight · Oracle or SFT-continued) under variant `v` (cached)."

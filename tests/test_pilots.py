@@ -35,5 +35,5 @@ def test_oracle_cause_pilot_trains_its_variants_and_pairs_every_trial(tmp_path):
 
 def test_post_training_pilot_ran_the_study_transfer_settings_with_each_variant():
     v = {k: post_training.cfg_of(k) for k in post_training.VARIANTS}
-    assert {(c.n_demo, c.sft_updates, c.seed) for c in v.values()} == {(300, 12000, 7)}       # the study's transfer, seed 7
+    assert {(c.n_demo, c.sft_updates, c.seed) for c in v.values()} == {(300, 12000, 7)}       # transfer's settings then, seed 7
     assert [(c.n_rollout, c.n_takeover, c.post_updates) for c in v.values()] == [(30, 30, 1500), (30, 30, 4000), (100, 100, 4000)]
