@@ -13,14 +13,14 @@ from .core import requires
 
 # %% auto #0
 __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS',
-           'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'KEEP_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'CONTROL_PAIRS',
-           'StudyConfig', 'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose',
-           'select_construction', 'oracle_advantage', 'regime_check', 'collect_episodes', 'actor_config', 'stage_sft',
-           'stage_rollouts', 'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file',
-           'screened_twin', 'post_training_samples', 'stage_actors', 'trial_block', 'n_trials_of', 'stage_trials',
-           'ablation_rows', 'run_task', 'run_study', 'settings_diff', 'seed_tasks', 'merge_tasks', 'run_seed',
-           'seed_level', 'seed_table', 'pool_seeds', 'paired_rows', 'paired_differences', 'trial_findings',
-           'contrast_seeds', 'regime_before_trials', 'regime_tasks', 'findings']
+           'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'CONTROL_PAIRS', 'StudyConfig',
+           'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose', 'select_construction',
+           'oracle_advantage', 'regime_check', 'collect_episodes', 'actor_config', 'stage_sft', 'stage_rollouts',
+           'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin',
+           'post_training_samples', 'stage_actors', 'trial_block', 'n_trials_of', 'stage_trials', 'ablation_rows',
+           'run_task', 'seed_file', 'run_study', 'settings_diff', 'seed_tasks', 'merge_tasks', 'run_seed', 'seed_level',
+           'seed_table', 'pool_seeds', 'paired_rows', 'paired_differences', 'trial_findings', 'contrast_seeds',
+           'regime_before_trials', 'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -435,6 +435,11 @@ def run_task(task: str, cfg: StudyConfig, work_dir, log=print) -> dict:
             "vlm": vlm_summary(task, vlm, table) if vlm else pd.DataFrame(columns=VLM_COLUMNS), "horizon": hz,
             "screening": screening.assign(task=task, differs=tuple(screened) != REFERENCE), "regime": regime}
 
+# %% ../nbs/13_study.ipynb #5eedf11e
+def seed_file(out: Path, name: str) -> Path:
+    "Where a seed's output `name` (rq1, trials, ..., advantages) lives under `out`: advantages as parquet, the rest as CSV."
+    return Path(out) / (f"{name}.parquet" if name == "advantages" else f"{name}.csv")
+
 # %% ../nbs/13_study.ipynb #3a67f75a
 def _one_thread():
     "A task worker's set-up: one torch thread, no per-episode progress bars."
@@ -462,7 +467,7 @@ def run_study(cfg: StudyConfig | None = None,  # settings
     res["timings"] = pd.concat([res["timings"], wall], ignore_index=True)
     if tasks != tuple(cfg.tasks): res, cfg = merge_tasks(out, res, tasks, tuple(cfg.tasks)), replace(cfg, tasks=tasks)
     for k, df in res.items():
-        with atomic_path(out / (f"{k}.parquet" if k == "advantages" else f"{k}.csv")) as tmp:
+        with atomic_path(seed_file(out, k)) as tmp:
             df.to_parquet(tmp) if k == "advantages" else df.to_csv(tmp, index=False)
     with atomic_path(out / "config.json") as tmp: tmp.write_text(json.dumps(asdict(cfg), indent=1))
     return res
@@ -478,8 +483,6 @@ def settings_diff(configs: dict) -> dict:
             if len({val(c, k) for c in configs.values()}) > 1}
 
 # %% ../nbs/13_study.ipynb #277aab5c
-KEEP_ANY = POOL_ANY + ("tasks",)  # settings a kept task's rows may have been made under differently
-
 def seed_tasks(out: Path,  # a seed's output folder (it may hold an earlier run's outputs and config.json)
                cfg: StudyConfig) -> tuple:
     "The tasks `out` holds after a run of `cfg`: the ones it holds, then `cfg`'s; refuses when a kept task's settings changed."
@@ -489,12 +492,12 @@ def seed_tasks(out: Path,  # a seed's output folder (it may hold an earlier run'
     if not keep: return tuple(cfg.tasks)
     prev = StudyConfig(**{k: v for k, v in old.items() if k in StudyConfig.__dataclass_fields__})
     for t in keep:
-        then, now = asdict(task_config(prev, t)), asdict(task_config(cfg, t))
-        then |= {k: "<missing>" for k in now if k not in old}                        # made before the setting existed
-        diff = {k: (then[k], now[k]) for k in now if k not in KEEP_ANY and json.dumps(then[k]) != json.dumps(now[k])}
+        then = {k: v for k, v in asdict(task_config(prev, t)).items() if k in old}     # settings newer than them: <missing>
+        diff = settings_diff({"then": then, "now": asdict(task_config(cfg, t))})
+        diff.pop("tasks", None)                                                       # the tasks run may differ
         if diff:
             raise ValueError(f"run_study: {f} says {t}'s results there were made under other settings than this run gives "
-                             f"{t} ({{setting: (then, now)}}: {diff}); run {t} too (tasks={(*cfg.tasks, t)}) or use another out_dir")
+                             f"{t} ({diff}); run {t} too (tasks={(*cfg.tasks, t)}) or use another out_dir")
     return tuple(old["tasks"]) + tuple(t for t in cfg.tasks if t not in old["tasks"])
 
 # %% ../nbs/13_study.ipynb #afa11794
@@ -505,7 +508,7 @@ def merge_tasks(out: Path,  # the seed's output folder, holding the kept tasks' 
     "This run's frames with the other `tasks`' rows read from `out`: task by task in order, then the rows of no task."
     merged = {}
     for k, df in res.items():
-        p = Path(out) / (f"{k}.parquet" if k == "advantages" else f"{k}.csv")
+        p = seed_file(out, k)
         if not p.is_file():
             raise DatasetError(f"merge_tasks: {p} is missing, so the rows of {[t for t in tasks if t not in ran]} cannot be kept; "
                                f"run every task (tasks={tasks})")
@@ -556,7 +559,7 @@ def pool_seeds(out_dir="data/sim",  # the folder with seed-<k>/ subfolders
                          "designs. Rerun the odd seeds at the current settings (make study SEED=k) or pool a consistent set (seeds=[...])")
     res = {}
     for f in SEED_FILES:
-        parts = [pd.read_csv(out / f"seed-{k}" / f"{f}.csv").assign(seed=k) for k in seeds]
+        parts = [pd.read_csv(seed_file(out / f"seed-{k}", f)).assign(seed=k) for k in seeds]
         res[f] = pd.concat([p for p in parts if len(p)] or parts[:1], ignore_index=True)
     tr = res["trials"]
     res["trials"] = load_trials(tr.assign(trial=tr.seed * 100_000 + tr.trial), conditions=STUDY_CONDITIONS)   # ids unique over seeds

@@ -7,7 +7,7 @@ import pytest
 from pathlib import Path
 pytest.importorskip("gym_aloha")
 from advguide.study import (run_study, run_seed, pool_seeds, tiny_study, stage_path, findings, trial_findings, regime_check,
-                            screened_twin, STUDY_CONDITIONS, ABLATIONS, MAIN, SCREENED, REFERENCE, TRIAL_FINDINGS)
+                            screened_twin, SEED_FILES, STUDY_CONDITIONS, ABLATIONS, MAIN, SCREENED, REFERENCE, TRIAL_FINDINGS)
 from advguide.advantage import CONFIGS
 from advguide.calibrate import RULES
 from advguide.segment import VLM_COLUMNS
@@ -238,7 +238,7 @@ def test_a_one_task_rerun_keeps_the_other_tasks_results(study):
     assert list(tr.task.unique()) == ["transfer", "insertion"] and len(again["trials"]) == len(tr)
     n = tr.groupby(["task", "condition"]).size()
     assert n["transfer"][list(MAIN)].eq(3).all() and n["insertion"][list(MAIN)].eq(2).all()
-    for f in ("rq1", "eta2", "trials", "ablation", "horizon", "screening", "regime", "vlm"):
+    for f in (f for f in SEED_FILES if f != "timings"):
         old, new = pd.read_csv(d / "out2" / f"{f}.csv"), pd.read_csv(seed / f"{f}.csv")
         pd.testing.assert_frame_equal(new[new.task == "insertion"].reset_index(drop=True),
                                       old[old.task == "insertion"].reset_index(drop=True), obj=f)   # insertion's rows kept as made
