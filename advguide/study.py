@@ -468,7 +468,7 @@ def run_study(cfg: StudyConfig | None = None,  # settings
     if tasks != tuple(cfg.tasks): res, cfg = merge_tasks(out, res, tasks, tuple(cfg.tasks)), replace(cfg, tasks=tasks)
     for k, df in res.items():
         with atomic_path(seed_file(out, k)) as tmp:
-            df.to_parquet(tmp) if k == "advantages" else df.to_csv(tmp, index=False)
+            df.to_parquet(tmp) if tmp.suffix == ".parquet" else df.to_csv(tmp, index=False)   # the format seed_file names
     with atomic_path(out / "config.json") as tmp: tmp.write_text(json.dumps(asdict(cfg), indent=1))
     return res
 
@@ -512,7 +512,7 @@ def merge_tasks(out: Path,  # the seed's output folder, holding the kept tasks' 
         if not p.is_file():
             raise DatasetError(f"merge_tasks: {p} is missing, so the rows of {[t for t in tasks if t not in ran]} cannot be kept; "
                                f"run every task (tasks={tasks})")
-        old = pd.read_parquet(p) if k == "advantages" else pd.read_csv(p)
+        old = pd.read_parquet(p) if p.suffix == ".parquet" else pd.read_csv(p)
         parts = [df[df.task == t] if t in ran else old[old.task == t] for t in tasks] + [df[~df.task.isin(tasks)]]
         merged[k] = pd.concat([x for x in parts if len(x)] or [df.iloc[:0]], ignore_index=True)
     return merged
