@@ -45,7 +45,7 @@ def check_chunk(chunk) -> np.ndarray:
 # %% ../nbs/12b_rollout.ipynb #13072627
 class _Recorder:
     "Per-frame lists of one episode."
-    KEYS = ("state", "ee", "action", "rendered", "stage", "completed", "intervention", "reward")
+    KEYS = ("state", "ee", "objects", "action", "rendered", "stage", "completed", "intervention", "reward")
     def __init__(self): self.d, self.images = {k: [] for k in self.KEYS}, {}
     def add(self, images, **kw):
         for k, v in kw.items(): self.d[k].append(v)
@@ -97,7 +97,7 @@ def rollout(env: AlohaEE,  # the env (its task, cameras and image size are used)
             if not queue: queue = list(check_chunk(policy(obs if privileged else policy_view(obs)))[:execute])
             a = queue.pop(0)
         a = env.limit(check_action(a))                                   # record what is executed
-        rec.add(images, state=obs["qpos"], ee=obs["ee"], action=a, rendered=fresh, stage=obs["stage"],
+        rec.add(images, state=obs["qpos"], ee=obs["ee"], objects=obs["objects"], action=a, rendered=fresh, stage=obs["stage"],
                 completed=prog.completed, intervention=human or source == "demo", reward=0.0)
         try: obs, r, *_ = env.step(a)
         except control.PhysicsError:                                      # unstable contact: the episode cannot go on
@@ -151,10 +151,13 @@ def collect(task: str,  # "transfer" or "insertion"
             for s in seeds]
 
 # %% ../nbs/12b_rollout.ipynb #fe5d19f4
-def features(episode: dict) -> dict:
+def features(episode: dict,  # from `rollout` / `collect`
+             environment_state: bool = False,  # with the objects' poses as `observation.environment_state`
+            ) -> dict:
     "The lerobot feature spec of a simulated episode (images of the cameras it recorded)."
     vec = lambda n, names=None: {"dtype": "float32", "shape": (n,), "names": names}
     f = {"observation.state": vec(STATE_DIM), "observation.ee_pose": vec(14), "action": vec(ACTION_DIM)}
+    if environment_state: f["observation.environment_state"] = vec(episode["objects"].shape[1])
     for c, ims in episode["images"].items():
         f[f"observation.images.{c}"] = {"dtype": "image", "shape": ims.shape[1:],
                                         "names": ["height", "width", "channels"]}
@@ -164,11 +167,12 @@ def features(episode: dict) -> dict:
     return f
 
 # %% ../nbs/12b_rollout.ipynb #5796ca33
-def _frames(ep: dict):
-    "The per-frame dicts `add_frame` takes, for one episode."
+def _frames(ep: dict, environment_state: bool = False):
+    "The per-frame dicts `add_frame` takes, for one episode (with `observation.environment_state` if asked)."
     code = SOURCES.index(ep["source"])
     for i in range(ep["n_frames"]):
-        yield {"observation.state": ep["state"][i].astype(np.float32),
+        env = {"observation.environment_state": ep["objects"][i].astype(np.float32)} if environment_state else {}
+        yield {"observation.state": ep["state"][i].astype(np.float32), **env,
                "observation.ee_pose": ep["ee"][i].astype(np.float32), "action": ep["action"][i].astype(np.float32),
                **{f"observation.images.{c}": v[i] for c, v in ep["images"].items()},
                "source": np.array([code]), "intervention": np.array([bool(ep["intervention"][i])]),
@@ -199,18 +203,19 @@ def write_dataset(root: str | Path,  # dataset folder (replaced atomically)
                   episodes: list[dict],  # from `rollout` / `collect`, all with the same cameras and image size
                   repo_id: str = "advguide/aloha-sim",  # the dataset's repo id in its metadata
                   batched: bool = True,  # embed each episode's images in one batched map (`batched_embed`); False: lerobot's own
+                  environment_state: bool = False,  # also write the objects' poses (`observation.environment_state`)
                  ) -> Path:
     "Write simulated episodes as a LeRobot v3.0 dataset at `root`, atomically; returns `root`."
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
     if not episodes: raise ValueError("write_dataset: no episodes")
-    spec = features(episodes[0])
+    spec = features(episodes[0], environment_state)
     for i, ep in enumerate(episodes):
-        if features(ep) != spec:
+        if features(ep, environment_state) != spec:
             raise ValueError(f"write_dataset: episode {i} has other cameras or image sizes than episode 0")
     with atomic_dir(root) as tmp, (batched_embed() if batched else contextlib.nullcontext()):
         ds = LeRobotDataset.create(repo_id, fps=FPS, features=spec, root=tmp, use_videos=False, image_writer_threads=2)
         for ep in episodes:
-            for fr in _frames(ep): ds.add_frame(fr)
+            for fr in _frames(ep, environment_state): ds.add_frame(fr)
             ds.save_episode()
         ds.finalize()
         keys = ("task", "seed", "source", "success", "termination", "failure", "n_frames", "takeovers")

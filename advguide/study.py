@@ -12,14 +12,15 @@ import pandas as pd
 from .core import requires
 
 # %% auto #0
-__all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'UNCACHED', 'READS',
-           'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'CONTROL_PAIRS', 'StudyConfig',
-           'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose', 'select_construction',
-           'oracle_advantage', 'regime_check', 'collect_episodes', 'actor_config', 'stage_sft', 'stage_rollouts',
-           'stage_data', 'critic_config', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin',
-           'post_training_samples', 'stage_actors', 'trial_block', 'n_trials_of', 'stage_trials', 'ablation_rows',
-           'run_task', 'seed_file', 'run_study', 'settings_diff', 'seed_tasks', 'merge_tasks', 'run_seed', 'seed_level',
-           'seed_table', 'pool_seeds', 'paired_rows', 'paired_differences', 'trial_findings', 'contrast_seeds',
+__all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'ADDED', 'UNCACHED',
+           'READS', 'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'CONTROL_PAIRS',
+           'StudyConfig', 'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose',
+           'select_construction', 'oracle_advantage', 'regime_check', 'collect_episodes', 'write_episodes',
+           'actor_state', 'study_policy', 'actor_config', 'stage_sft', 'stage_rollouts', 'stage_data', 'critic_config',
+           'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin', 'post_training_samples',
+           'stage_actors', 'trial_block', 'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'seed_file',
+           'run_study', 'settings_diff', 'seed_tasks', 'merge_tasks', 'run_seed', 'seed_level', 'seed_table',
+           'pool_seeds', 'paired_rows', 'paired_differences', 'trial_findings', 'contrast_seeds',
            'regime_before_trials', 'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
@@ -62,6 +63,7 @@ class StudyConfig:
     image_every: int = 10  # frames between camera renders (= policy re-queries); images are held in between
     execute: int = 10  # actions executed from each 50-step chunk before the policy is queried again
     pixels: int = 8  # coarse-pixel resolution of the camera embedding (`BlobEncoder`, policy and critics)
+    objects: bool = False  # the actor's state also holds the objects' poses (pilot 9's privileged upper bound; not critics)
     cameras: tuple = ("top",)  # the cameras the data record and the policy and critics see
     image_size: tuple = (48, 64)  # (height, width) of every rendered camera image
     task_settings: tuple = (("transfer", {"n_demo": 300, "sft_updates": 16000}),)  # a task's own stage settings
@@ -108,14 +110,16 @@ def seeds(cfg: StudyConfig, kind: str, n: int) -> np.ndarray:
     return lo + np.arange(n)
 
 STAGES = {  # stage -> (the settings it depends on, the stages it is made from)
-    "demo": (("n_demo", "image_every", "cameras", "image_size", "seed"), ()),
-    "sft": (("pixels", "sample_stride", "sft_updates", "actor_batch", "actor_hidden", "actor_layers", "seed"), ("demo",)),
-    "rollout": (("n_rollout", "image_every", "cameras", "image_size", "execute", "seed"), ("sft",)),
-    "takeover": (("n_takeover", "patience", "image_every", "cameras", "image_size", "execute", "seed"), ("sft",)),
+    "demo": (("n_demo", "image_every", "cameras", "image_size", "objects", "seed"), ()),
+    "sft": (("pixels", "sample_stride", "sft_updates", "actor_batch", "actor_hidden", "actor_layers", "objects", "seed"), ("demo",)),
+    "rollout": (("n_rollout", "image_every", "cameras", "image_size", "execute", "objects", "seed"), ("sft",)),
+    "takeover": (("n_takeover", "patience", "image_every", "cameras", "image_size", "execute", "objects", "seed"), ("sft",)),
     "critics": (("pixels", "gamma", "critic_updates", "critic_batch", "critic_hidden", "seed"), ("demo", "rollout", "takeover", "sft")),
-    "actors": (("n", "gamma", "pixels", "sample_stride", "post_updates", "actor_batch", "actor_hidden", "actor_layers", "seed"), ("critics",)),
-    "trials": (("n_trials", "n_trials_other", "image_every", "cameras", "image_size", "execute", "pixels", "trial_batch", "seed"),
-               ("actors",))}
+    "actors": (("n", "gamma", "pixels", "sample_stride", "post_updates", "actor_batch", "actor_hidden", "actor_layers", "objects",
+                "seed"), ("critics",)),
+    "trials": (("n_trials", "n_trials_other", "image_every", "cameras", "image_size", "execute", "pixels", "trial_batch", "objects",
+                "seed"), ("actors",))}
+ADDED = {"objects": False}  # settings added after stages were cached: in a key only when they differ from this default
 UNCACHED = ("tasks", "n_boot", "workers", "vlm", "vlm_frames", "horizons", "regime", "seeds",  # settings no cached stage depends on
             "task_settings")                                                # (`task_config` resolves it into each task's settings)
 READS = {"sft": ("demo",), "critics": ("demo", "rollout", "takeover"), "actors": ("demo", "rollout", "takeover")}  # datasets read
@@ -125,7 +129,8 @@ def stage_key(cfg: StudyConfig, stage: str, data: dict | None = None) -> str:  #
     (fields, up), fp = STAGES[stage], [(data or {}).get(d) for d in READS.get(stage, ())]
     if None in fp: raise ValueError(f"stage_key: {stage!r} reads the datasets {READS[stage]}: pass their fingerprints as data=")
     spec = sim.SUBTASK_SPEC if not up else None                                   # what the simulator records as sub-tasks
-    return config_key({"stage": stage, **{f: getattr(cfg, f) for f in fields}, "from": [stage_key(cfg, u, data) for u in up], "data": fp,
+    own = {f: getattr(cfg, f) for f in fields if f not in ADDED or getattr(cfg, f) != ADDED[f]}   # the old keys stay valid
+    return config_key({"stage": stage, **own, "from": [stage_key(cfg, u, data) for u in up], "data": fp,
                        "sim": spec}, n=10)
 
 def stage_path(work: Path, cfg: StudyConfig, stage: str, suffix: str = "", data=None) -> Path:
@@ -237,7 +242,21 @@ def collect_episodes(task: str, cfg: StudyConfig, kind: str, n: int, policy=None
     "The `n` episodes of source `kind` (demo, rollout, takeover) of `task`, at the study's settings and seeds."
     op = expert.Operator(task, patience=cfg.patience, seed=cfg.seed) if kind == "takeover" else None
     return rollout.collect(task, seeds(cfg, kind, n), source=kind, policy=policy, operator=op, image_every=cfg.image_every,
-                           cameras=cfg.cameras, image_size=cfg.image_size, execute=cfg.execute if kind != "demo" else None)
+                           cameras=cfg.cameras, image_size=cfg.image_size, execute=cfg.execute if kind != "demo" else None,
+                           privileged=cfg.objects if kind != "demo" else None)     # the objects' poses (`objects`)
+
+def write_episodes(root: Path, cfg: StudyConfig, episodes: list) -> Path:
+    "`episodes` as a dataset at `root`, with the objects' poses when the actor sees them (`objects`)."
+    return rollout.write_dataset(root, episodes, environment_state=cfg.objects)
+
+def actor_state(objects: bool) -> tuple[tuple, tuple]:
+    "(dataset columns, observation keys) of the actor's state after its image embedding; `objects`: with the objects' poses."
+    cols, keys = ("observation.state", "observation.ee_pose"), ("qpos", "ee")
+    return (cols + ("observation.environment_state",), keys + ("objects",)) if objects else (cols, keys)
+
+def study_policy(actor: Actor, pixels: int, cameras: tuple, objects: bool) -> ActorPolicy:
+    "`actor` as a rollout policy, seeing what it was trained on (camera embedding, state; `objects`: the objects' poses)."
+    return ActorPolicy(actor, BlobEncoder(pixels), camera=tuple(cameras), state_keys=actor_state(objects)[1])
 
 def actor_config(cfg: StudyConfig, condition: str = "sft", updates: int | None = None) -> ActorConfig:
     "The study's actor settings: SFT (`updates` None: `sft_updates` at lr 1e-3), or post-training for `updates` at 3e-4."
@@ -248,19 +267,20 @@ def actor_config(cfg: StudyConfig, condition: str = "sft", updates: int | None =
 def stage_sft(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[Path, Actor]:
     "The demonstrations and the SFT actor of `task` (cached); returns (demonstrations root, SFT actor)."
     enc = BlobEncoder(cfg.pixels)
-    make_demo = lambda p: rollout.write_dataset(p, collect_episodes(task, cfg, "demo", cfg.n_demo))
+    make_demo = lambda p: write_episodes(p, cfg, collect_episodes(task, cfg, "demo", cfg.n_demo))
     demo = cached(stage_path(work, cfg, "demo"), make_demo, log)
     def sft(p):
         t = rollout.load_sim(demo)
-        data, _ = frame_samples([demo], t, enc, stride=cfg.sample_stride, cameras=cfg.cameras)
+        data, _ = frame_samples([demo], t, enc, stride=cfg.sample_stride, cameras=cfg.cameras,
+                                state_columns=actor_state(cfg.objects)[0])
         save_actor(train_actor(data, actor_config(cfg), progress=False)[0], p)
     return demo, load_actor(cached(stage_path(work, cfg, "sft", ".pt", [demo]), sft, log))
 
 def stage_rollouts(task: str, cfg: StudyConfig, work: Path, demo: Path, actor: Actor, kind: str, log=print) -> Path:
     "The `kind` episodes (rollout: autonomous; takeover: with the operator) of the SFT `actor` of `task` (cached)."
     n = {"rollout": cfg.n_rollout, "takeover": cfg.n_takeover}[kind]
-    pol = ActorPolicy(actor, BlobEncoder(cfg.pixels), camera=cfg.cameras)
-    make = lambda p: rollout.write_dataset(p, collect_episodes(task, cfg, kind, n, pol))
+    pol = study_policy(actor, cfg.pixels, cfg.cameras, cfg.objects)
+    make = lambda p: write_episodes(p, cfg, collect_episodes(task, cfg, kind, n, pol))
     return cached(stage_path(work, cfg, kind, "", [demo]), make, log)
 
 def stage_data(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[list, Actor]:
@@ -331,7 +351,7 @@ def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, ad
                  screened: tuple = REFERENCE) -> dict:  # screened: the screening's (critic, advantage, rule)
     "Paths of the trained actors of every condition (cached); the screened condition shares its twin's actor, if it has one."
     samples = functools.cache(lambda: frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride,
-                                                    cameras=cfg.cameras))   # only if one is made
+                                                    cameras=cfg.cameras, state_columns=actor_state(cfg.objects)[0]))  # if needed
     paths, twin = {"SFT Init": stage_path(work, cfg, "sft", ".pt", roots)}, screened_twin(screened)
     folder = stage_path(work, cfg, "actors", "", roots)
     for cond in STUDY_CONDITIONS[1:]:
@@ -350,9 +370,10 @@ def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, ad
 def trial_block(args) -> pd.DataFrame:
     "A worker's trials of one actor: args = (task, condition, actor path, frame of init_ids, asdict(cfg))."
     task, cond, path, block, cfg = args
-    pol = ActorPolicy(load_actor(Path(path)), BlobEncoder(cfg["pixels"]), camera=tuple(cfg["cameras"]))  # on one torch thread
+    pol = study_policy(load_actor(Path(path)), cfg["pixels"], cfg["cameras"], cfg["objects"])   # on one torch thread
     records = rollout.run_trials(pol, task, block, condition=cond, image_every=cfg["image_every"], execute=cfg["execute"],
-                                 batch=cfg["trial_batch"], image_size=tuple(cfg["image_size"]))   # batched: float rounding only
+                                 batch=cfg["trial_batch"], image_size=tuple(cfg["image_size"]),  # batched: float rounding only
+                                 privileged=cfg["objects"])
     return load_trials(records, conditions=STUDY_CONDITIONS)
 
 def n_trials_of(cfg: StudyConfig, condition: str) -> int:
@@ -478,8 +499,9 @@ POOL_ANY = ("seed", "seeds", "workers", "n_boot")  # settings seeds may differ i
 def settings_diff(configs: dict) -> dict:
     "{setting: {seed: value}} of the settings (besides `POOL_ANY`) that differ between seeds' `config.json` contents."
     keys = sorted({k for c in configs.values() for k in c} - set(POOL_ANY))
-    val = lambda c, k: json.dumps(c.get(k, "<missing>"), sort_keys=True)
-    return {k: {sd: c.get(k, "<missing>") for sd, c in configs.items()} for k in keys
+    get = lambda c, k: c.get(k, ADDED.get(k, "<missing>"))                 # a setting added later: its default before
+    val = lambda c, k: json.dumps(get(c, k), sort_keys=True)
+    return {k: {sd: get(c, k) for sd, c in configs.items()} for k in keys
             if len({val(c, k) for c in configs.values()}) > 1}
 
 # %% ../nbs/13_study.ipynb #277aab5c

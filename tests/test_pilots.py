@@ -1,11 +1,14 @@
 """The pilot drivers (pilots/) at CI size: they run on the study's own stages, cache under its keys, and pair their trials."""
 import sys
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 pytest.importorskip("gym_aloha")
 from advguide import study
+from advguide.actor import load_actor
+from advguide.embed import BlobEncoder
 sys.path.insert(0, str(Path(__file__).parents[1] / "pilots"))
 import oracle_cause, post_training, regime  # noqa: E402
 
@@ -18,6 +21,23 @@ def test_regime_pilot_counts_rollouts_and_caches_under_the_study_keys(tmp_path, 
     def no_rollout(*a, **k): raise AssertionError("an episode was collected again")
     monkeypatch.setattr(study, "collect_episodes", no_rollout)
     assert regime.rollouts_of("transfer", 0, {"n_demo": 3}, work=tmp_path, base=base, log=lambda m: None) == res
+
+def test_regime_pilot_with_the_objects_poses_trains_and_rolls_out_a_privileged_actor(tmp_path):
+    base, own = study.tiny_study(), {"n_demo": 3, "objects": True}                      # the ninth pilot's variant
+    res = regime.rollouts_of("transfer", 0, own, work=tmp_path, base=base, log=lambda m: None)
+    assert res["n"] == base.n_rollout
+    cfg = study.task_config(replace(base, task_settings=(("transfer", own),)), "transfer")
+    plain = study.task_config(replace(base, task_settings=(("transfer", {"n_demo": 3}),)), "transfer")
+    demo = study.stage_path(tmp_path / "transfer", cfg, "demo")
+    assert demo != study.stage_path(tmp_path / "transfer", plain, "demo")                 # its own stages, not the plain ones
+    for stage in ("demo", "rollout"):                                                      # the poses are recorded
+        root = demo if stage == "demo" else study.stage_path(tmp_path / "transfer", cfg, "rollout", "", [demo])
+        assert "observation.environment_state" in pq.read_schema(next(root.glob("data/**/*.parquet"))).names, stage
+    path = study.stage_path(tmp_path / "transfer", cfg, "sft", ".pt", [demo])
+    assert load_actor(path).obs_mu.shape[0] == BlobEncoder(cfg.pixels).dim + 14 + 14 + 7   # image, qpos, ee, cube pose
+    block = pd.DataFrame({"init_id": study.seeds(cfg, "trial", 1)})
+    rec = study.trial_block(("transfer", "SFT Init", str(path), block, asdict(cfg)))  # trials see the poses too
+    assert rec.init_id.tolist() == block.init_id.tolist()
 
 def test_oracle_cause_pilot_trains_its_variants_and_pairs_every_trial(tmp_path):
     out, work, logs = tmp_path / "out", tmp_path / "work", []
