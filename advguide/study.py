@@ -17,10 +17,10 @@ __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_COND
            'StudyConfig', 'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose',
            'select_construction', 'oracle_advantage', 'regime_check', 'collect_episodes', 'write_episodes',
            'actor_state', 'study_policy', 'actor_config', 'stage_sft', 'stage_rollouts', 'stage_data', 'critic_config',
-           'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin', 'post_training_samples',
-           'stage_actors', 'trial_block', 'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'seed_file',
-           'run_study', 'settings_diff', 'seed_tasks', 'merge_tasks', 'run_seed', 'seed_level', 'seed_table',
-           'pool_seeds', 'paired_rows', 'paired_differences', 'trial_findings', 'contrast_seeds',
+           'aloe_sampler', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin',
+           'post_training_samples', 'stage_actors', 'trial_block', 'n_trials_of', 'stage_trials', 'ablation_rows',
+           'run_task', 'seed_file', 'run_study', 'settings_diff', 'seed_tasks', 'merge_tasks', 'run_seed', 'seed_level',
+           'seed_table', 'pool_seeds', 'paired_rows', 'paired_differences', 'trial_findings', 'contrast_seeds',
            'regime_before_trials', 'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
@@ -28,10 +28,11 @@ requires("train", "torch", user=__name__)
 
 # %% ../nbs/13_study.ipynb #8aaab858h
 import torch
-from .core import atomic_path, cached, config_key, data_fingerprint, made_seconds, process_map, stage_timer
+from .core import array_fingerprint, atomic_path, cached, config_key, data_fingerprint, made_seconds, process_map, stage_timer
 from .embed import ChunkFeatures, BlobEncoder, chunk_obs
 from .data import DatasetError
 from .critic import CriticConfig, train_critic, critic_outputs
+from .sampler import RowSampler
 from .advantage import CONFIGS, construct
 from .calibrate import RULES, calibrate_chunks
 from .segment import segments_from_stages, vlm_segments, vlm_summary, VLM_COLUMNS
@@ -295,6 +296,14 @@ def critic_config(cfg: StudyConfig, method: str) -> CriticConfig:
                         batch_size=cfg.critic_batch, lr=1e-3, ema=0.01, gamma=cfg.gamma, action_group=5, seed=cfg.seed,
                         checkpoint_every=max(cfg.critic_updates, 1))
 
+def aloe_sampler(cfg: StudyConfig, sft: Actor, roots: list, table: pd.DataFrame, k: int = 4):  # k: ALOE's policy_samples
+    "ALOE's policy: the SFT actor; with `objects`, its k chunks per table row sampled once from its own observation."
+    if not cfg.objects: return sft                                               # it sees what the critics see
+    f = chunk_obs(roots, table, BlobEncoder(cfg.pixels), extra=actor_state(True)[0][1:])   # + ee poses, objects' poses
+    obs = torch.cat([torch.as_tensor(f.images).flatten(1), torch.as_tensor(f.state)], 1)
+    with torch.no_grad(): chunks = sft.sample(obs, k, torch.Generator().manual_seed(cfg.seed)).numpy()
+    return RowSampler(chunks, name="sft-actor:objects", fingerprint=array_fingerprint(chunks))
+
 def stage_critics(task: str, cfg: StudyConfig, work: Path, roots: list, sft: Actor, log=print):
     "Chunk table, features, critic outputs and the seven constructions of `task` (cached)."
     table = rollout.load_sim(roots)
@@ -303,7 +312,8 @@ def stage_critics(task: str, cfg: StudyConfig, work: Path, roots: list, sft: Act
     outs = {}
     for m, name in names.items():
         def make(p, m=m):
-            critic, _ = train_critic(table, feats, critic_config(cfg, m), sampler=sft if m == "aloe" else None, device="cpu", progress=False)
+            pol = aloe_sampler(cfg, sft, roots, table) if m == "aloe" else None
+            critic, _ = train_critic(table, feats, critic_config(cfg, m), sampler=pol, device="cpu", progress=False)
             critic_outputs(critic).to_parquet(p)
         outs[name] = pd.read_parquet(cached(stage_path(work, cfg, "critics", "", roots) / f"{m}.parquet", make, log))
     return table, feats, outs, construct(outs, table, n=cfg.n, gamma=cfg.gamma)

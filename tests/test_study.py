@@ -420,3 +420,22 @@ def test_committed_pooled_outputs_are_the_committed_seeds_pooled(tmp_path):
     for f in sorted(tmp_path.glob("*.csv")):
         pd.testing.assert_frame_equal(pd.read_csv(f), pd.read_csv(src / f.name), obj=f.name)
     assert {p.name for p in src.glob("sim_study-seed-*.ipynb")} == {f"sim_study-{s.name}.ipynb" for s in seeds}
+
+def test_the_objects_setting_gives_every_actor_the_poses(tmp_path):
+    "`objects=True` (pilot 9's upper bound): the datasets record the poses, every actor and ALOE's policy see them, trials run."
+    from advguide.actor import load_actor
+    from advguide.embed import BlobEncoder
+    import pyarrow.parquet as pq
+    cfg = tiny_study(objects=True, n_demo=2, n_rollout=1, n_takeover=1)
+    res = run_study(cfg, tmp_path / "out", tmp_path / "work", log=lambda m: None)
+    assert set(res["trials"].condition) == set(STUDY_CONDITIONS)
+    w = tmp_path / "work" / "transfer"
+    for r in roots_of(w, cfg):
+        assert "observation.environment_state" in pq.read_schema(next(r.glob("data/**/*.parquet"))).names, r
+    actors = sorted(w.glob("**/*.pt"))
+    assert len(actors) > 5 and {load_actor(p).obs_mu.shape[0] for p in actors} == {BlobEncoder(cfg.pixels).dim + 35}
+    aloe = next(w.glob("critics-*/aloe.parquet"))
+    assert pd.read_parquet(aloe).attrs["sampler"] == "sft-actor:objects"                 # ALOE's policy saw the poses
+    plain = tiny_study(n_demo=2, n_rollout=1, n_takeover=1)
+    assert json.loads((tmp_path / "out" / "config.json").read_text())["objects"] is True
+    assert stage_path(w, cfg, "demo") != stage_path(w, plain, "demo")                  # never mixed with the plain stages
