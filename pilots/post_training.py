@@ -48,7 +48,7 @@ def variant(v: str, work: Path, extra=()) -> dict:
     table = rollout.load_sim(roots)
     outs = iql(TASK, cfg, work / TASK, roots, table)
     samples = functools.cache(lambda: frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride,
-                                                    cameras=cfg.cameras))
+                                                    cameras=cfg.cameras, state_columns=study.actor_state(cfg.objects)[0]))
     print(json.dumps({v: dict(chunks=len(table), by_source=table.source.astype(str).value_counts().to_dict())}), flush=True)
     paths = {f"oracle-{v}": train(v, "Weight · Oracle", cfg, roots, table, outs, sft, samples, work)}
     for w, cond in extra:
