@@ -16,8 +16,8 @@ __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_COND
            'READS', 'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'CONTROL_PAIRS',
            'StudyConfig', 'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose',
            'select_construction', 'oracle_advantage', 'regime_check', 'collect_episodes', 'write_episodes',
-           'actor_state', 'study_policy', 'actor_config', 'stage_sft', 'stage_rollouts', 'stage_data', 'critic_config',
-           'aloe_sampler', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin',
+           'actor_state', 'study_policy', 'actor_samples', 'actor_config', 'stage_sft', 'stage_rollouts', 'stage_data',
+           'critic_config', 'aloe_sampler', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin',
            'post_training_samples', 'stage_actors', 'trial_block', 'n_trials_of', 'stage_trials', 'ablation_rows',
            'run_task', 'seed_file', 'run_study', 'settings_diff', 'seed_tasks', 'merge_tasks', 'run_seed', 'seed_level',
            'seed_table', 'pool_seeds', 'paired_rows', 'paired_differences', 'trial_findings', 'contrast_seeds',
@@ -259,6 +259,11 @@ def study_policy(actor: Actor, pixels: int, cameras: tuple, objects: bool) -> Ac
     "`actor` as a rollout policy, seeing what it was trained on (camera embedding, state; `objects`: the objects' poses)."
     return ActorPolicy(actor, BlobEncoder(pixels), camera=tuple(cameras), state_keys=actor_state(objects)[1])
 
+def actor_samples(cfg: StudyConfig, roots: list, table: pd.DataFrame) -> tuple[ActorData, np.ndarray]:
+    "The actor's samples of datasets `roots` and their chunk-table rows (`frame_samples`), seeing what the actor sees."
+    return frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride, cameras=cfg.cameras,
+                         state_columns=actor_state(cfg.objects)[0])
+
 def actor_config(cfg: StudyConfig, condition: str = "sft", updates: int | None = None) -> ActorConfig:
     "The study's actor settings: SFT (`updates` None: `sft_updates` at lr 1e-3), or post-training for `updates` at 3e-4."
     n = updates or cfg.sft_updates
@@ -267,13 +272,10 @@ def actor_config(cfg: StudyConfig, condition: str = "sft", updates: int | None =
 
 def stage_sft(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[Path, Actor]:
     "The demonstrations and the SFT actor of `task` (cached); returns (demonstrations root, SFT actor)."
-    enc = BlobEncoder(cfg.pixels)
     make_demo = lambda p: write_episodes(p, cfg, collect_episodes(task, cfg, "demo", cfg.n_demo))
     demo = cached(stage_path(work, cfg, "demo"), make_demo, log)
     def sft(p):
-        t = rollout.load_sim(demo)
-        data, _ = frame_samples([demo], t, enc, stride=cfg.sample_stride, cameras=cfg.cameras,
-                                state_columns=actor_state(cfg.objects)[0])
+        data, _ = actor_samples(cfg, [demo], rollout.load_sim(demo))
         save_actor(train_actor(data, actor_config(cfg), progress=False)[0], p)
     return demo, load_actor(cached(stage_path(work, cfg, "sft", ".pt", [demo]), sft, log))
 
@@ -360,8 +362,7 @@ def post_training_samples(data, rows, z=None, demo_only: bool = False) -> ActorD
 def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, adv, outs, sft: Actor, log=print,
                  screened: tuple = REFERENCE) -> dict:  # screened: the screening's (critic, advantage, rule)
     "Paths of the trained actors of every condition (cached); the screened condition shares its twin's actor, if it has one."
-    samples = functools.cache(lambda: frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride,
-                                                    cameras=cfg.cameras, state_columns=actor_state(cfg.objects)[0]))  # if needed
+    samples = functools.cache(lambda: actor_samples(cfg, roots, table))                      # only if one is made
     paths, twin = {"SFT Init": stage_path(work, cfg, "sft", ".pt", roots)}, screened_twin(screened)
     folder = stage_path(work, cfg, "actors", "", roots)
     for cond in STUDY_CONDITIONS[1:]:

@@ -13,7 +13,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 import pandas as pd
 from advguide import rollout, study
-from advguide.actor import frame_samples, save_actor, train_actor
+from advguide.actor import save_actor, train_actor
 from advguide.bootstrap import bootstrap_mean
 from advguide.core import cached
 from advguide.critic import critic_outputs, train_critic
@@ -47,8 +47,7 @@ def run_seed(seed: int, out: Path, work: Path = Path("data/sim/_work"), base: st
     src_chunks = table.source.astype(str)
     log(json.dumps(dict(seed=seed, chunks=len(table), by_source=src_chunks.value_counts().to_dict(),
                         rollout_success=int(table[src_chunks == "rollout"].groupby("episode").success.first().sum()))))
-    data, rows = frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride, cameras=cfg.cameras,
-                               state_columns=study.actor_state(cfg.objects)[0])          # what the SFT actor saw
+    data, rows = study.actor_samples(cfg, roots, table)                                  # what the SFT actor saw
     z = study.condition_z("Weight · Oracle", None, table, outs, study.REFERENCE, cfg.n)
     paths = {"SFT Init": study.stage_path(work / TASK, cfg, "sft", ".pt", roots)}
     for name, (cond, _, demo_only, oracle) in ACTORS.items():

@@ -15,9 +15,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from advguide import rollout, study
-from advguide.actor import frame_samples, save_actor, train_actor
+from advguide.actor import save_actor, train_actor
 from advguide.core import cached
-from advguide.embed import BlobEncoder
 from advguide.trials import contrast_table, load_trials, paired_test
 from oracle_cause import AT_PILOT, iql  # both pilots ran at transfer's settings then
 
@@ -47,8 +46,7 @@ def variant(v: str, work: Path, extra=()) -> dict:
     roots, sft = study.stage_data(TASK, cfg, work / TASK)
     table = rollout.load_sim(roots)
     outs = iql(TASK, cfg, work / TASK, roots, table)
-    samples = functools.cache(lambda: frame_samples(roots, table, BlobEncoder(cfg.pixels), stride=cfg.sample_stride,
-                                                    cameras=cfg.cameras, state_columns=study.actor_state(cfg.objects)[0]))
+    samples = functools.cache(lambda: study.actor_samples(cfg, roots, table))
     print(json.dumps({v: dict(chunks=len(table), by_source=table.source.astype(str).value_counts().to_dict())}), flush=True)
     paths = {f"oracle-{v}": train(v, "Weight · Oracle", cfg, roots, table, outs, sft, samples, work)}
     for w, cond in extra:
