@@ -14,9 +14,9 @@ import pandas as pd
 from .core import requires
 
 # %% auto #0
-__all__ = ['MAPPINGS', 'sample_time', 'flow_path', 'flow_matching_loss', 'ActorConfig', 'paper_actor_config', 'lr_factor',
-           'time_embedding', 'VelocityNet', 'ActorData', 'Actor', 'actor_weights', 'weight_log', 'actor_update',
-           'train_actor', 'toy_mixture', 'good_share', 'load_policy', 'frame_labels', 'chunk_mapping',
+__all__ = ['MAPPINGS', 'sample_time', 'flow_path', 'flow_matching_loss', 'check_relative', 'ActorConfig', 'paper_actor_config',
+           'lr_factor', 'time_embedding', 'VelocityNet', 'ActorData', 'Actor', 'actor_weights', 'weight_log',
+           'actor_update', 'train_actor', 'toy_mixture', 'good_share', 'load_policy', 'frame_labels', 'chunk_mapping',
            'dataset_identity', 'PolicyBatches', 'policy_processors', 'policy_processor', 'processor_tokenizer',
            'policy_losses', 'save_policy', 'train_policy', 'camera_keys', 'frame_samples', 'ActorPolicy', 'save_actor',
            'load_actor']
@@ -68,6 +68,15 @@ def flow_matching_loss(v: torch.Tensor,  # (B, C, A) predicted velocity
     return (se * m).sum(-1) / m.sum(-1).clamp_min(1)
 
 # %% ../nbs/09_actor.ipynb #34eb8487
+def check_relative(pairs) -> tuple:
+    "`ActorConfig.relative` as a tuple of (action index, observation index) int pairs; ValueError otherwise."
+    try: out = tuple((int(a), int(o)) for a, o in pairs)
+    except (TypeError, ValueError):
+        raise ValueError(f"relative: expected (action index, observation index) pairs, got {pairs!r}") from None
+    if any(min(p) < 0 for p in out): raise ValueError(f"relative: indices must be >= 0, got {out}")
+    if len({a for a, _ in out}) < len(out): raise ValueError(f"relative: an action index appears twice in {out}")
+    return out
+
 @dataclass
 class ActorConfig:
     condition: str = "sft"  # "sft" | "dagger" | "weight" | "filter" (advguide.weights.CONDITIONS)
@@ -75,6 +84,7 @@ class ActorConfig:
     clip: float = 2.0  # Weight: the clip c
     q: float = 0.5  # Filter: keep samples whose z is above this batch quantile
     use_images: bool = True  # condition on the camera embeddings as well as the state
+    relative: tuple = ()  # (action index, observation index) pairs: that action dim predicted as an offset from that entry
     hidden: int = 256  # MLP width of the velocity field
     n_layers: int = 3  # MLP hidden layers
     time_dim: int = 32  # size of the sinusoidal time embedding
@@ -101,6 +111,7 @@ class ActorConfig:
         for name in ("weight_decay", "warmup"):
             if getattr(self, name) < 0: raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
         if self.time_dim % 2: raise ValueError(f"time_dim must be even (sine and cosine halves), got {self.time_dim}")
+        self.relative = check_relative(self.relative)
 
 def paper_actor_config(**kw) -> ActorConfig:
     "The paper's actor schedule: 4,000 updates at batch 2048 (from the SFT checkpoint), a wider MLP."
@@ -205,17 +216,28 @@ class Actor(nn.Module):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(cfg.seed)
             self.net = VelocityNet(data.obs.shape[1], self.chunk, self.act_dim, cfg)
+        bad = [p for p in cfg.relative if p[0] >= self.act_dim or p[1] >= data.obs.shape[1]]
+        if bad: raise ValueError(f"relative: {bad} out of range ({self.act_dim} action dims, {data.obs.shape[1]} observation dims)")
+        for name, i in (("rel_act", 0), ("rel_obs", 1)):                  # not in the state dict: the config holds them
+            self.register_buffer(name, torch.tensor([p[i] for p in cfg.relative], dtype=torch.long, device=data.obs.device),
+                                 persistent=False)
         std = lambda x: x.std(0).clamp_min(max(1e-3, 0.1 * x.std(0).mean().item())) if len(x) > 1 else torch.ones_like(x[0])
-        act = stats.act[stats.mask]
+        act = (stats.act - self.anchor(stats.obs)[:, None])[stats.mask]
         self.register_buffer("obs_mu", stats.obs.mean(0))
         self.register_buffer("obs_sd", std(stats.obs))
         self.register_buffer("act_mu", act.mean(0))
         self.register_buffer("act_sd", std(act))
         self.ema = copy.deepcopy(self.net).requires_grad_(False) if cfg.ema > 0 else None
 
+    def anchor(self, obs: torch.Tensor) -> torch.Tensor:
+        "(B, A) what each action is an offset from: the observation entries at the `relative` dims, 0 elsewhere."
+        out = obs.new_zeros(len(obs), self.act_dim)
+        out[:, self.rel_act] = obs[:, self.rel_obs]
+        return out
+
     def losses(self, b: dict, noise: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         "Per-sample flow-matching losses of batch `b` at the given noise and times."
-        x_t, u = flow_path((b["act"] - self.act_mu) / self.act_sd, noise, t)
+        x_t, u = flow_path((b["act"] - self.anchor(b["obs"])[:, None] - self.act_mu) / self.act_sd, noise, t)
         return flow_matching_loss(self.net((b["obs"] - self.obs_mu) / self.obs_sd, x_t, t), u, b["mask"])
 
 # %% ../nbs/09_actor.ipynb #91b68e51
@@ -239,7 +261,8 @@ def sample(self: Actor,
         device=generator.device if generator is not None else o.device).to(o.device)
     for i in range(steps):
         x = x - net(o, x, torch.full((len(o),), 1 - i / steps, device=o.device)) / steps
-    return (x * self.act_sd + self.act_mu).reshape(len(obs), k, self.chunk, self.act_dim)
+    x = (x * self.act_sd + self.act_mu).reshape(len(obs), k, self.chunk, self.act_dim)
+    return x + self.anchor(obs)[:, None, None]
 
 @patch
 def forward(self: Actor, img, state, k: int = 1, generator=None):
@@ -297,6 +320,9 @@ def _advance(sched):
 # %% ../nbs/09_actor.ipynb #4d89dbb8
 def _init_from(actor: Actor, init: Actor):
     "Copy `init`'s velocity field (its EMA weights when it has them: those are what it samples with) and normalisers into `actor`."
+    if tuple(init.cfg.relative) != tuple(actor.cfg.relative):
+        raise ValueError(f"init actor predicts relative={init.cfg.relative}, this configuration relative={actor.cfg.relative}: "
+                         "post-train with the init's action representation")
     sd = init.state_dict()
     if init.ema is not None: sd = {**sd, **{"net." + k[4:]: v for k, v in sd.items() if k.startswith("ema.")}}
     try: missing, _ = actor.load_state_dict({k: v for k, v in sd.items() if not k.startswith("ema.")}, strict=False)

@@ -13,15 +13,15 @@ from .core import requires
 
 # %% auto #0
 __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'ADDED', 'UNCACHED',
-           'READS', 'TASK_SETTINGS', 'REGIME', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS', 'CONTROL_PAIRS',
-           'StudyConfig', 'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose',
+           'READS', 'TASK_SETTINGS', 'REGIME', 'GRIPPER_XYZ', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS',
+           'CONTROL_PAIRS', 'StudyConfig', 'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose',
            'select_construction', 'oracle_advantage', 'regime_check', 'collect_episodes', 'write_episodes',
-           'actor_state', 'study_policy', 'actor_samples', 'actor_config', 'stage_sft', 'stage_rollouts', 'stage_data',
-           'critic_config', 'aloe_sampler', 'stage_critics', 'setting_of', 'condition_z', 'actor_file', 'screened_twin',
-           'post_training_samples', 'stage_actors', 'trial_block', 'n_trials_of', 'stage_trials', 'ablation_rows',
-           'run_task', 'seed_file', 'run_study', 'settings_diff', 'seed_tasks', 'merge_tasks', 'run_seed', 'seed_level',
-           'seed_table', 'pool_seeds', 'paired_rows', 'paired_differences', 'trial_findings', 'contrast_seeds',
-           'regime_before_trials', 'regime_tasks', 'findings']
+           'actor_state', 'relative_pairs', 'study_policy', 'actor_samples', 'actor_config', 'stage_sft',
+           'stage_rollouts', 'stage_data', 'critic_config', 'aloe_sampler', 'stage_critics', 'setting_of',
+           'condition_z', 'actor_file', 'screened_twin', 'post_training_samples', 'stage_actors', 'trial_block',
+           'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'seed_file', 'run_study', 'settings_diff',
+           'seed_tasks', 'merge_tasks', 'run_seed', 'seed_level', 'seed_table', 'pool_seeds', 'paired_rows',
+           'paired_differences', 'trial_findings', 'contrast_seeds', 'regime_before_trials', 'regime_tasks', 'findings']
 
 # %% ../nbs/13_study.ipynb #8aaab858r
 requires("train", "torch", user=__name__)
@@ -65,6 +65,7 @@ class StudyConfig:
     execute: int = 10  # actions executed from each 50-step chunk before the policy is queried again
     pixels: int = 8  # coarse-pixel resolution of the camera embedding (`BlobEncoder`, policy and critics)
     objects: bool = False  # the actor's state also holds the objects' poses (pilot 9's privileged upper bound; not critics)
+    relative: bool = False  # the actor predicts its gripper targets as offsets from the grippers' positions (pilot 11)
     cameras: tuple = ("top",)  # the cameras the data record and the policy and critics see
     image_size: tuple = (48, 64)  # (height, width) of every rendered camera image
     task_settings: tuple = (("transfer", {"n_demo": 300, "sft_updates": 16000}),)  # a task's own stage settings
@@ -112,15 +113,16 @@ def seeds(cfg: StudyConfig, kind: str, n: int) -> np.ndarray:
 
 STAGES = {  # stage -> (the settings it depends on, the stages it is made from)
     "demo": (("n_demo", "image_every", "cameras", "image_size", "objects", "seed"), ()),
-    "sft": (("pixels", "sample_stride", "sft_updates", "actor_batch", "actor_hidden", "actor_layers", "objects", "seed"), ("demo",)),
+    "sft": (("pixels", "sample_stride", "sft_updates", "actor_batch", "actor_hidden", "actor_layers", "objects", "relative",
+            "seed"), ("demo",)),
     "rollout": (("n_rollout", "image_every", "cameras", "image_size", "execute", "objects", "seed"), ("sft",)),
     "takeover": (("n_takeover", "patience", "image_every", "cameras", "image_size", "execute", "objects", "seed"), ("sft",)),
     "critics": (("pixels", "gamma", "critic_updates", "critic_batch", "critic_hidden", "seed"), ("demo", "rollout", "takeover", "sft")),
     "actors": (("n", "gamma", "pixels", "sample_stride", "post_updates", "actor_batch", "actor_hidden", "actor_layers", "objects",
-                "seed"), ("critics",)),
+                "relative", "seed"), ("critics",)),
     "trials": (("n_trials", "n_trials_other", "image_every", "cameras", "image_size", "execute", "pixels", "trial_batch", "objects",
                 "seed"), ("actors",))}
-ADDED = {"objects": False}  # settings added after stages were cached: in a key only when they differ from this default
+ADDED = {"objects": False, "relative": False}  # settings added after stages were cached: in a key only when they differ from this default
 UNCACHED = ("tasks", "n_boot", "workers", "vlm", "vlm_frames", "horizons", "regime", "seeds",  # settings no cached stage depends on
             "task_settings")                                                # (`task_config` resolves it into each task's settings)
 READS = {"sft": ("demo",), "critics": ("demo", "rollout", "takeover"), "actors": ("demo", "rollout", "takeover")}  # datasets read
@@ -255,6 +257,14 @@ def actor_state(objects: bool) -> tuple[tuple, tuple]:
     cols, keys = ("observation.state", "observation.ee_pose"), ("qpos", "ee")
     return (cols + ("observation.environment_state",), keys + ("objects",)) if objects else (cols, keys)
 
+GRIPPER_XYZ = ((0, 1, 2, 8, 9, 10), (0, 1, 2, 7, 8, 9))   # each arm's gripper position: its action dims, its ee_pose entries
+
+def relative_pairs(cfg: StudyConfig) -> tuple:
+    "`ActorConfig.relative` of the study's actor: with `relative`, each gripper target as an offset from the gripper's position."
+    if not cfg.relative: return ()
+    ee = BlobEncoder(cfg.pixels).dim * len(cfg.cameras) + sim.STATE_DIM        # where observation.ee_pose starts (`actor_state`)
+    return tuple((a, ee + e) for a, e in zip(*GRIPPER_XYZ))
+
 def study_policy(actor: Actor, pixels: int, cameras: tuple, objects: bool) -> ActorPolicy:
     "`actor` as a rollout policy, seeing what it was trained on (camera embedding, state; `objects`: the objects' poses)."
     return ActorPolicy(actor, BlobEncoder(pixels), camera=tuple(cameras), state_keys=actor_state(objects)[1])
@@ -268,7 +278,8 @@ def actor_config(cfg: StudyConfig, condition: str = "sft", updates: int | None =
     "The study's actor settings: SFT (`updates` None: `sft_updates` at lr 1e-3), or post-training for `updates` at 3e-4."
     n = updates or cfg.sft_updates
     return ActorConfig(condition=condition, hidden=cfg.actor_hidden, n_layers=cfg.actor_layers, batch_size=cfg.actor_batch,
-                       updates=n, lr=1e-3 if updates is None else 3e-4, warmup=min(100, n // 10), seed=cfg.seed)
+                       updates=n, lr=1e-3 if updates is None else 3e-4, warmup=min(100, n // 10), seed=cfg.seed,
+                       relative=relative_pairs(cfg))
 
 def stage_sft(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[Path, Actor]:
     "The demonstrations and the SFT actor of `task` (cached); returns (demonstrations root, SFT actor)."

@@ -2,6 +2,7 @@
 import sys
 from dataclasses import asdict, replace
 from pathlib import Path
+import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 import pytest
@@ -38,6 +39,29 @@ def test_regime_pilot_with_the_objects_poses_trains_and_rolls_out_a_privileged_a
     block = pd.DataFrame({"init_id": study.seeds(cfg, "trial", 1)})
     rec = study.trial_block(("transfer", "SFT Init", str(path), block, asdict(cfg)))  # trials see the poses too
     assert rec.init_id.tolist() == block.init_id.tolist()
+
+def test_regime_pilot_with_relative_actions_anchors_the_actor_on_the_grippers(tmp_path):
+    "Pilot 11's variant: the same demonstrations, and an SFT actor that learns each gripper target as an offset from the gripper."
+    from advguide.data import frame_vectors, read_frames
+    from advguide import rollout
+    base, own = study.tiny_study(), {"n_demo": 3, "objects": True, "relative": True}
+    res = regime.rollouts_of("transfer", 0, own, work=tmp_path, base=base, log=lambda m: None)
+    assert res["n"] == base.n_rollout                                                     # its SFT actor rolls out
+    cfg = study.task_config(replace(base, task_settings=(("transfer", own),)), "transfer")
+    poses = study.task_config(replace(base, task_settings=(("transfer", {"n_demo": 3, "objects": True}),)), "transfer")
+    w = tmp_path / "transfer"
+    demo = study.stage_path(w, cfg, "demo")
+    assert demo == study.stage_path(w, poses, "demo")                                     # the demonstrations are shared
+    sft = study.stage_path(w, cfg, "sft", ".pt", [demo])
+    assert sft != study.stage_path(w, poses, "sft", ".pt", [demo])
+    actor = load_actor(sft)
+    assert actor.cfg.relative == study.relative_pairs(cfg) and len(actor.cfg.relative) == 6
+    data, _ = study.actor_samples(cfg, [demo], rollout.load_sim(demo))
+    sel = read_frames(demo, ["frame_index"])["frame_index"] % cfg.sample_stride == 0
+    ee = frame_vectors(demo, ["observation.ee_pose"])["observation.ee_pose"][sel][:, list(study.GRIPPER_XYZ[1])]
+    assert np.allclose(actor.anchor(data.obs)[:, list(study.GRIPPER_XYZ[0])].numpy(), ee, atol=1e-6)  # anchored on the grippers
+    offsets = (data.act - actor.anchor(data.obs)[:, None])[data.mask]
+    assert np.allclose(actor.act_mu.numpy(), offsets.mean(0).numpy(), atol=1e-5)       # the normalisers are the offsets'
 
 def test_oracle_cause_pilot_trains_its_variants_and_pairs_every_trial(tmp_path):
     out, work, logs = tmp_path / "out", tmp_path / "work", []
