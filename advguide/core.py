@@ -209,12 +209,22 @@ def config_key(cfg,  # a dataclass instance or a dict of JSON-serialisable setti
 def _made_file(path: Path) -> Path:
     return Path(path).parent / (Path(path).name + ".made.json")
 
+def _made_key(path: Path) -> str | None:
+    "The key a result's sidecar recorded (`cached(key=)`); None when it has none or cannot be read."
+    try: return json.loads(_made_file(path).read_text()).get("key")
+    except (OSError, ValueError, AttributeError): return None
+
 def cached(path: Path,  # the result: a file (with a suffix) or a folder
            make,  # make(tmp_path) writes the result to the temporary path it is given
-           log=print):
+           log=print,
+           key: str | None = None):  # what made it (settings, data) when `path` cannot carry it: recorded, checked on reuse
     "Return `path`, making it with `make(tmp_path)` first (atomically) when it does not exist; time goes to a sidecar."
     path = Path(path)
     if path.exists():
+        if key is not None and (got := _made_key(path)) != key:
+            made = "without a recorded key" if got is None else f"under key {got!r}"
+            raise ValueError(f"cached: {path} was made {made}, not {key!r} (other settings or data): delete it and "
+                             f"{_made_file(path).name}, or write the results elsewhere")
         log(f"  cached  {path}")
         return path
     for orphan in path.parent.glob(f".{path.name}.*"):                             # left by a killed earlier try
@@ -224,7 +234,7 @@ def cached(path: Path,  # the result: a file (with a suffix) or a folder
     with (atomic_path if path.suffix else atomic_dir)(path) as tmp: make(Path(tmp))
     dt = time.time() - t0
     with atomic_path(_made_file(path)) as tmp:
-        tmp.write_text(json.dumps({"seconds": dt, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")}))
+        tmp.write_text(json.dumps({"seconds": dt, "finished": time.strftime("%Y-%m-%dT%H:%M:%S")} | ({"key": key} if key else {})))
     log(f"  made    {path} ({dt:.0f} s)")
     return path
 

@@ -50,17 +50,20 @@ def run_seed(seed: int, out: Path, work: Path = Path("data/sim/_work"), base: st
     data, rows = study.actor_samples(cfg, roots, table)                                  # what the SFT actor saw
     z = study.condition_z("Weight · Oracle", None, table, outs, study.REFERENCE, cfg.n)
     paths = {"SFT Init": study.stage_path(work / TASK, cfg, "sft", ".pt", roots)}
+    key = study.stage_path(work / TASK, cfg, "actors", "", roots).name                    # the settings and data they train on
     for name, (cond, _, demo_only, oracle) in ACTORS.items():
         def make(p, cond=cond, demo_only=demo_only, oracle=oracle):
             d = study.post_training_samples(data, rows, z if oracle else None, demo_only)
             save_actor(train_actor(d, study.actor_config(cfg, cond, cfg.post_updates), init=sft, progress=False)[0], p)
-        paths[name] = cached(work / "pilots" / f"oracle_cause-s{seed}-{name}.pt", make, log)       # not committed
+        paths[name] = cached(work / "pilots" / f"oracle_cause-s{seed}-{name}-{key}.pt", make, log)  # not committed
     ids, files = study.seeds(cfg, "trial", n_trials), {}
+    trials_key = study.stage_path(work / TASK, cfg, "trials", "", roots).name
     for name, path in paths.items():
         label = "SFT Init" if name == "SFT Init" else ACTORS[name][1]
         def make(p, label=label, path=path):
             study.trial_block((TASK, label, str(path), pd.DataFrame({"init_id": ids}), asdict(cfg))).to_csv(p, index=False)
-        files[name] = cached(out / f"s{seed}-trials-{name}.csv", make, log)
+        files[name] = cached(out / f"s{seed}-trials-{name}.csv", make, log,                 # committed: read by name
+                             key=f"{Path(path).name} {trials_key} n_trials={n_trials}")
     return files
 
 def report(out: Path, seeds=SEEDS, n_boot: int = 10_000) -> pd.DataFrame:

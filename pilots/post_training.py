@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 from advguide import rollout, study
 from advguide.actor import save_actor, train_actor
-from advguide.core import cached
+from advguide.core import cached, config_key
 from advguide.trials import contrast_table, load_trials, paired_test
 from oracle_cause import AT_PILOT, iql  # both pilots ran at transfer's settings then
 
@@ -38,7 +38,16 @@ def train(v: str, cond: str, cfg, roots, table, outs, sft, samples, work: Path) 
         d = study.post_training_samples(data, rows, z, demo_only=cond == "SFT-continued")
         c = "sft" if cond == "SFT-continued" else "weight"
         save_actor(train_actor(d, study.actor_config(cfg, c, cfg.post_updates), init=sft, progress=False)[0], p)
-    return cached(work / "pilots" / f"post_training-{'sftc' if cond == 'SFT-continued' else 'oracle'}-{v}.pt", make, print)
+    key = study.stage_path(work / TASK, cfg, "actors", "", roots).name                    # the settings and data it trains on
+    return cached(work / "pilots" / f"post_training-{'sftc' if cond == 'SFT-continued' else 'oracle'}-{v}-{key}.pt", make, print)
+
+def actor_path(work: Path, name: str) -> Path:
+    "The one post-trained actor `name` (say oracle-V1) in `work`, whichever data and settings keyed it; ValueError otherwise."
+    found = sorted((work / "pilots").glob(f"post_training-{name}-actors-*.pt"))
+    if len(found) != 1:
+        raise ValueError(f"post_training: {len(found)} actors {name} in {work / 'pilots'} ({[p.name for p in found]}): run the "
+                         "variants first (prep, V0, V2), and delete the ones other settings made")
+    return found[0]
 
 def variant(v: str, work: Path, extra=()) -> dict:
     "Variant `v`'s data stages and IQL critic, its oracle actor, and the actors `extra` = [(variant, condition)] on its data."
@@ -59,7 +68,7 @@ def trials(work: Path, out: Path) -> pd.DataFrame:
     cfg = cfg_of("V0")
     demo, _ = study.stage_sft(TASK, cfg, work / TASK)
     actors = {"SFT Init": study.stage_path(work / TASK, cfg, "sft", ".pt", [demo])}
-    actors |= {k: work / "pilots" / f"post_training-{k}.pt" for k in ACTORS}
+    actors |= {k: actor_path(work, k) for k in ACTORS}
     blocks = np.array_split(study.seeds(cfg, "trial", cfg.n_trials), 2)
     runs = []
     with mp.get_context("spawn").Pool(2) as pool:
@@ -69,7 +78,8 @@ def trials(work: Path, out: Path) -> pd.DataFrame:
                 jobs = [(TASK, cond, str(path), pd.DataFrame({"init_id": b}), asdict(cfg)) for b in blocks]
                 df = pd.concat(pool.map(study.trial_block, jobs), ignore_index=True)
                 df.assign(trial=np.arange(1, len(df) + 1)).to_csv(p, index=False)
-            runs.append(pd.read_csv(cached(out / f"trials-{name}.csv", make, print)).assign(actor=name))
+            key = f"{Path(path).name} trials={config_key({f: getattr(cfg, f) for f in study.STAGES['trials'][0]})}"  # by name
+            runs.append(pd.read_csv(cached(out / f"trials-{name}.csv", make, print, key=key)).assign(actor=name))
     tr = pd.concat(runs, ignore_index=True)
     init, rows = tr[tr.actor == "SFT Init"], []
     for name in ACTORS:

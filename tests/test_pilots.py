@@ -70,12 +70,25 @@ def test_oracle_cause_pilot_trains_its_variants_and_pairs_every_trial(tmp_path):
     assert list(files) == ["SFT Init", *oracle_cause.ACTORS]
     ids = study.seeds(replace(study.tiny_study(), seed=8), "trial", 3).tolist()
     for f in files.values(): assert pd.read_csv(f).init_id.tolist() == ids                  # the same initial conditions
-    nets = {n: (work / "pilots" / f"oracle_cause-s8-{n}.pt").read_bytes() for n in oracle_cause.ACTORS}
+    nets = {n: next((work / "pilots").glob(f"oracle_cause-s8-{n}-actors-*.pt")).read_bytes() for n in oracle_cause.ACTORS}
     assert len(set(nets.values())) == len(nets)                                              # four different actors
+    other = study.tiny_study(post_updates=12)                                                # other settings, the same out
+    with pytest.raises(ValueError, match="was made under key"):                             # the records are not reused
+        oracle_cause.run_seed(8, out, work, base=other, n_trials=3, log=logs.append)
     res = oracle_cause.report(out, seeds=(8,), n_boot=200)
     assert len(res) == 2 * len(oracle_cause.PAIRS) and (res.n_pairs == 3).all()
     assert ((res.low <= res.pooled + 1e-12) & (res.pooled <= res.high + 1e-12)).all()
     assert (res["seed 8"] - res.pooled).abs().max() < 1e-12                               # one seed: its mean is the pool's
+
+def test_post_training_pilot_finds_each_actor_by_its_key_or_says_why_not(tmp_path):
+    with pytest.raises(ValueError, match="0 actors oracle-V1 .* run the variants first"):
+        post_training.actor_path(tmp_path, "oracle-V1")
+    (tmp_path / "pilots").mkdir()
+    for k in ("actors-aaa", "actors-bbb"): (tmp_path / "pilots" / f"post_training-oracle-V1-{k}.pt").write_bytes(b"")
+    with pytest.raises(ValueError, match="2 actors oracle-V1 .* delete the ones other settings made"):
+        post_training.actor_path(tmp_path, "oracle-V1")
+    (tmp_path / "pilots" / "post_training-oracle-V1-actors-aaa.pt").unlink()
+    assert post_training.actor_path(tmp_path, "oracle-V1").name == "post_training-oracle-V1-actors-bbb.pt"
 
 def test_post_training_pilot_ran_the_study_transfer_settings_with_each_variant():
     v = {k: post_training.cfg_of(k) for k in post_training.VARIANTS}
