@@ -7,6 +7,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import operator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 import numpy as np
@@ -70,7 +71,7 @@ def flow_matching_loss(v: torch.Tensor,  # (B, C, A) predicted velocity
 # %% ../nbs/09_actor.ipynb #34eb8487
 def check_relative(pairs) -> tuple:
     "`ActorConfig.relative` as a tuple of (action index, observation index) int pairs; ValueError otherwise."
-    try: out = tuple((int(a), int(o)) for a, o in pairs)
+    try: out = tuple((operator.index(a), operator.index(o)) for a, o in pairs)          # ints only: 0.7 is not an index
     except (TypeError, ValueError):
         raise ValueError(f"relative: expected (action index, observation index) pairs, got {pairs!r}") from None
     if any(min(p) < 0 for p in out): raise ValueError(f"relative: indices must be >= 0, got {out}")
@@ -365,7 +366,8 @@ def train_actor(data: ActorData,  # training samples (`ActorData.from_table`)
     history = train_loop(update, cfg, {"model": actor, "opt": opt, "sched": sched}, gen,
                          path=Path(ckpt_dir) / "actor.pt" if ckpt_dir else None, stop_at=stop_at, progress=progress,
                          comment=lambda log: f"loss {log['loss']:.4f} ess {log['ess']:.0f}",
-                         wrap=distribute if world > 1 else None, data=key)
+                         wrap=distribute if world > 1 else None, data=key,
+                         drop=("checkpoint_every",) + (() if cfg.relative else ("relative",)))  # older checkpoints resume
     actor.net = unwrap(actor.net)
     return actor, pd.DataFrame(history)
 

@@ -58,8 +58,9 @@ def test_regime_pilot_with_relative_actions_anchors_the_actor_on_the_grippers(tm
     assert actor.cfg.relative == study.relative_pairs(cfg) and len(actor.cfg.relative) == 6
     data, _ = study.actor_samples(cfg, [demo], rollout.load_sim(demo))
     sel = read_frames(demo, ["frame_index"])["frame_index"] % cfg.sample_stride == 0
-    ee = frame_vectors(demo, ["observation.ee_pose"])["observation.ee_pose"][sel][:, list(study.GRIPPER_XYZ[1])]
-    assert np.allclose(actor.anchor(data.obs)[:, list(study.GRIPPER_XYZ[0])].numpy(), ee, atol=1e-6)  # anchored on the grippers
+    ee = frame_vectors(demo, ["observation.ee_pose"])["observation.ee_pose"][sel][:, [0, 1, 2, 7, 8, 9]]   # each arm's xyz
+    assert np.allclose(actor.anchor(data.obs)[:, [0, 1, 2, 8, 9, 10]].numpy(), ee, atol=1e-6)  # anchored on the grippers
+    assert (actor.anchor(data.obs)[:, [3, 4, 5, 6, 7, 11, 12, 13, 14, 15]] == 0).all()        # orientation, grip: absolute
     offsets = (data.act - actor.anchor(data.obs)[:, None])[data.mask]
     assert np.allclose(actor.act_mu.numpy(), offsets.mean(0).numpy(), atol=1e-5)       # the normalisers are the offsets'
 
