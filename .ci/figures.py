@@ -96,9 +96,21 @@ def kernel_config():
     from traitlets.config import Config
     return Config({"KernelManager": {"transport": "ipc"}})
 
+def check_kernel(kernel: str = "python3") -> Path:
+    "`kernel`'s interpreter, refused (SystemExit) unless it is this venv's: a venv copied or moved keeps a kernelspec naming another."
+    from jupyter_client.kernelspec import KernelSpecManager, NoSuchKernel
+    try: spec = KernelSpecManager().get_kernel_spec(kernel)
+    except NoSuchKernel: raise SystemExit(f"no Jupyter kernel {kernel!r}: install it with `bash .ci/venv.sh`") from None
+    exe = Path(spec.argv[0])
+    if exe.is_absolute() and exe.parent.absolute() != Path(sys.executable).parent.absolute():   # a bare `python`: PATH's, the venv's
+        raise SystemExit(f"the Jupyter kernel {kernel!r} ({spec.resource_dir}) runs {exe}, not this venv's {sys.executable}: "
+                         f"reinstall it with `{sys.executable} -m ipykernel install --sys-prefix --name {kernel}`")
+    return exe
+
 def execute_notebook(nb: Path, params: dict, out: Path, kernel: str = "python3"):
     "Execute `nb` with papermill into `out` (cwd: the repository) on an IPC kernel, without progress bars; returns the notebook."
     import papermill as pm
+    check_kernel(kernel)
     return pm.execute_notebook(str(nb), str(out), parameters=params, kernel_name=kernel, cwd=str(ROOT), progress_bar=False,
                                config=kernel_config())
 

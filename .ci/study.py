@@ -11,7 +11,7 @@ committed."""
 import argparse, os, sys
 from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from figures import KERNEL_ENV, ROOT, kernel_config  # noqa: E402  (the figures runner's kernel settings)
+from figures import KERNEL_ENV, ROOT, check_kernel, kernel_config  # noqa: E402  (the figures runner's kernel settings)
 
 NB = ROOT / "nbs" / "study" / "sim_study.ipynb"
 
@@ -58,6 +58,7 @@ def main(argv=None):
     print(f"{NB.relative_to(ROOT)} {params} -> {out}", flush=True)
     if a.dry_run: return
     import papermill as pm
+    check_kernel("python3")                                             # this venv's interpreter runs the study
     os.environ["PATH"] = str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")
     for k, v in KERNEL_ENV.items(): os.environ.setdefault(k, v)
     os.environ.setdefault("MUJOCO_GL", "egl")

@@ -344,3 +344,17 @@ def test_sim_renderings_of_pooled_seeds(tmp_path):
     cols = pd.read_csv(tmp_path / "sim_table2_eta2.csv", index_col="Calibration").columns.tolist()
     assert cols == [f"{t} · seed {k}" for t in SIM_TASKS for k in (0, 1)] + ["Mean", "Paper"]
     assert "2 pipeline seeds in its own column" in (tmp_path / "sim_rq1_diagnostics.tex").read_text()
+
+def test_runner_refuses_a_kernel_that_runs_another_venvs_python(tmp_path, monkeypatch):
+    "A kernelspec left by a venv copied from elsewhere would run that venv's interpreter: the runners refuse it."
+    import json
+    spec = tmp_path / "kernels" / "advguide-stale"
+    spec.mkdir(parents=True)
+    (spec / "kernel.json").write_text(json.dumps({"argv": ["/elsewhere/.venv/bin/python", "-m", "ipykernel_launcher", "-f",
+                                                           "{connection_file}"], "display_name": "stale", "language": "python"}))
+    monkeypatch.setenv("JUPYTER_PATH", str(tmp_path))
+    with pytest.raises(SystemExit, match="runs /elsewhere/.venv/bin/python, not this venv's"):
+        runner.check_kernel("advguide-stale")
+    with pytest.raises(SystemExit, match="no Jupyter kernel 'advguide-none'"):
+        runner.check_kernel("advguide-none")
+    assert runner.check_kernel("python3").parent == Path(sys.executable).parent             # the venv's own (.ci/venv.sh)
