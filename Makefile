@@ -51,6 +51,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_numerics.py
 	$(VENV)/bin/python benchmarks/bench_critic.py
 	$(VENV)/bin/python benchmarks/bench_actor.py
+	OMP_NUM_THREADS=1 $(VENV)/bin/python benchmarks/bench_stack.py
 	MUJOCO_GL=egl $(VENV)/bin/python benchmarks/bench_sim.py
 	MUJOCO_GL=egl OMP_NUM_THREADS=1 $(VENV)/bin/python benchmarks/bench_trials.py
 	MUJOCO_GL=egl OMP_NUM_THREADS=1 $(VENV)/bin/python benchmarks/bench_write.py
