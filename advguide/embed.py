@@ -405,10 +405,13 @@ def chunk_obs(roots: list,  # the datasets of `table`, in its order
               table: pd.DataFrame,  # their chunk table (`load_chunks(roots)`)
               encoder,  # the camera encoder
               extra: tuple = ("observation.ee_pose",),  # frame columns appended to the state
+              features: ChunkFeatures | None = None,  # `table`'s features made before: extended, not encoded again
              ) -> ChunkFeatures:
     "ChunkFeatures of a multi-dataset chunk table, with the state extended by the `extra` frame columns."
     check_roots(roots, table)
-    f = chunk_features(roots, table, encoder)
+    if features is not None and len(features) != len(table):
+        raise ValueError(f"features has {len(features)} rows, the chunk table {len(table)}: pass the table's own features")
+    f = chunk_features(roots, table, encoder) if features is None else features
     if not extra: return f
     d, parts = table["dataset"].to_numpy(), []
     for i, root in enumerate(roots):

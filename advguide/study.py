@@ -310,10 +310,12 @@ def critic_config(cfg: StudyConfig, method: str) -> CriticConfig:
                         batch_size=cfg.critic_batch, lr=1e-3, ema=0.01, gamma=cfg.gamma, action_group=5, seed=cfg.seed,
                         checkpoint_every=max(cfg.critic_updates, 1))
 
-def aloe_sampler(cfg: StudyConfig, sft: Actor, roots: list, table: pd.DataFrame, k: int = 4):  # k: ALOE's policy_samples
+def aloe_sampler(cfg: StudyConfig, sft: Actor, roots: list, table: pd.DataFrame,
+                 feats: ChunkFeatures,  # the critics' features of `table` (`chunk_obs`: camera embedding, qpos, ee poses)
+                 k: int = 4):  # ALOE's policy_samples
     "ALOE's policy: the SFT actor; with `objects`, its k chunks per table row sampled once from its own observation."
     if not cfg.objects: return sft                                               # it sees what the critics see
-    f = chunk_obs(roots, table, BlobEncoder(cfg.pixels), extra=actor_state(True)[0][1:])   # + ee poses, objects' poses
+    f = chunk_obs(roots, table, None, extra=actor_state(True)[0][2:], features=feats)      # + the objects' poses
     obs = torch.cat([torch.as_tensor(f.images).flatten(1), torch.as_tensor(f.state)], 1)
     with torch.no_grad(): chunks = sft.sample(obs, k, torch.Generator().manual_seed(cfg.seed)).numpy()
     return RowSampler(chunks, name="sft-actor:objects", fingerprint=array_fingerprint(chunks))
@@ -326,7 +328,7 @@ def stage_critics(task: str, cfg: StudyConfig, work: Path, roots: list, sft: Act
     outs = {}
     for m, name in names.items():
         def make(p, m=m):
-            pol = aloe_sampler(cfg, sft, roots, table) if m == "aloe" else None
+            pol = aloe_sampler(cfg, sft, roots, table, feats) if m == "aloe" else None
             critic, _ = train_critic(table, feats, critic_config(cfg, m), sampler=pol, device="cpu", progress=False)
             critic_outputs(critic).to_parquet(p)
         outs[name] = pd.read_parquet(cached(stage_path(work, cfg, "critics", "", roots) / f"{m}.parquet", make, log))

@@ -436,6 +436,17 @@ def test_the_objects_setting_gives_every_actor_the_poses(tmp_path):
     assert len(actors) > 5 and {load_actor(p).obs_mu.shape[0] for p in actors} == {BlobEncoder(cfg.pixels).dim + 35}
     aloe = next(w.glob("critics-*/aloe.parquet"))
     assert pd.read_parquet(aloe).attrs["sampler"] == "sft-actor:objects"                 # ALOE's policy saw the poses
+    import torch
+    from advguide.embed import chunk_obs
+    from advguide.rollout import load_sim
+    from advguide.study import actor_state, aloe_sampler
+    roots = roots_of(w, cfg)
+    table, sft = load_sim(roots), load_actor(stage_path(w, cfg, "sft", ".pt", roots[:1]))
+    own = chunk_obs(roots, table, BlobEncoder(cfg.pixels), extra=actor_state(True)[0][1:])   # the actor's view, encoded anew
+    obs = torch.cat([torch.as_tensor(own.images).flatten(1), torch.as_tensor(own.state)], 1)
+    want = sft.sample(obs, 4, torch.Generator().manual_seed(cfg.seed))
+    got = aloe_sampler(cfg, sft, roots, table, chunk_obs(roots, table, BlobEncoder(cfg.pixels)))   # from the critics' features
+    torch.testing.assert_close(got.chunks, want, rtol=0, atol=0)
     plain = tiny_study(n_demo=2, n_rollout=1, n_takeover=1)
     assert json.loads((tmp_path / "out" / "config.json").read_text())["objects"] is True
     assert stage_path(w, cfg, "demo") != stage_path(w, plain, "demo")                  # never mixed with the plain stages
