@@ -9,6 +9,7 @@ import hashlib
 import importlib.util
 import json
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -303,11 +304,25 @@ def _sampled(f, start: int, size: int, count: int = _BLOCKS) -> list[bytes]:
     "`count` evenly spaced blocks of the byte range [start, start + size)."
     return [_read(f, start + (size - _BLOCK) * i // (count - 1), _BLOCK) for i in range(count)]
 
+_VOLATILE = re.compile(rb'("fingerprint": ?")[0-9a-f]+(")')  # `datasets`' random id of a write, in LeRobot's footers
+
+def _footer(path: Path) -> bytes:
+    "What a parquet footer says of the rows: schemas, key-value metadata without `datasets`' write id, column chunks."
+    import pyarrow.parquet as pq
+    md = pq.read_metadata(path)
+    kv = sorted((k, _VOLATILE.sub(rb"\1\2", v)) for k, v in (md.metadata or {}).items() if k != b"ARROW:schema")
+    arrow = str(pq.read_schema(path).remove_metadata())        # ARROW:schema holds the metadata again, encoded
+    cols = [(c.path_in_schema, c.physical_type, c.compression, c.encodings, c.num_values, c.data_page_offset,
+             c.dictionary_page_offset, c.total_compressed_size, c.statistics.to_dict() if c.is_stats_set else None)
+            for g in range(md.num_row_groups) for c in map(md.row_group(g).column, range(md.num_columns))]
+    return repr((str(md.schema).split("\n", 1)[1], arrow, md.num_rows, kv, cols)).encode()   # past its address line
+
 def _parquet_parts(f, path: Path, size: int) -> list[bytes]:
-    "The footer, the flat (and small) column chunks whole and samples of the large nested ones."
+    "The footer's content; then up to 1 MiB the pages whole, above it the flat column chunks and samples of the rest."
     import pyarrow.parquet as pq
     n = int.from_bytes(_read(f, size - 8, 4), "little")
-    parts = [_read(f, size - 8 - n, n)]
+    parts = [_footer(path)]
+    if size <= _WHOLE: return parts + [_read(f, 0, size - 8 - n)]                # the pages, without the raw footer
     md = pq.read_metadata(path)
     for g in range(md.num_row_groups):
         rg = md.row_group(g)
@@ -327,8 +342,8 @@ def file_fingerprint(path, h=None) -> str:
     size = path.stat().st_size
     h.update(f"{size}\0".encode())
     with open(path, "rb") as f:
-        if size <= _WHOLE: parts = [f.read()]
-        elif path.suffix == ".parquet" and _read(f, size - 4, 4) == b"PAR1": parts = _parquet_parts(f, path, size)
+        if path.suffix == ".parquet" and size > 12 and _read(f, size - 4, 4) == b"PAR1": parts = _parquet_parts(f, path, size)
+        elif size <= _WHOLE: parts = [f.read()]
         else: parts = [_read(f, 0, _EDGE), _read(f, size - _EDGE, _EDGE), *_sampled(f, 0, size)]
     for p in parts: h.update(p)
     return h.hexdigest()

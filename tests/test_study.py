@@ -450,3 +450,12 @@ def test_the_objects_setting_gives_every_actor_the_poses(tmp_path):
     plain = tiny_study(n_demo=2, n_rollout=1, n_takeover=1)
     assert json.loads((tmp_path / "out" / "config.json").read_text())["objects"] is True
     assert stage_path(w, cfg, "demo") != stage_path(w, plain, "demo")                  # never mixed with the plain stages
+
+def test_a_dataset_made_again_from_its_seeds_keeps_its_key(tmp_path):
+    "Demonstrations written twice from the same seeds get one fingerprint, so the stages made from them are found again."
+    from advguide.core import data_fingerprint
+    from advguide.study import collect_episodes, write_episodes
+    cfg = tiny_study(n_demo=2)
+    roots = [write_episodes(tmp_path / f"demo-{i}", cfg, collect_episodes("transfer", cfg, "demo", 2)) for i in range(2)]
+    assert data_fingerprint(roots[0]) == data_fingerprint(roots[1])              # LeRobot's per-write id is not content
+    assert stage_path(tmp_path, cfg, "sft", ".pt", roots[:1]) == stage_path(tmp_path, cfg, "sft", ".pt", roots[1:])
