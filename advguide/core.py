@@ -306,23 +306,22 @@ def _sampled(f, start: int, size: int, count: int = _BLOCKS) -> list[bytes]:
 
 _VOLATILE = re.compile(rb'("fingerprint": ?")[0-9a-f]+(")')  # `datasets`' random id of a write, in LeRobot's footers
 
-def _footer(path: Path) -> bytes:
-    "What a parquet footer says of the rows: schemas, key-value metadata without `datasets`' write id, column chunks."
+def _stable(f, footer: bytes) -> bytes:
+    "A parquet footer without `datasets`' per-write id (its `huggingface` metadata, and ARROW:schema's copy)."
+    if not _VOLATILE.search(footer): return footer                     # nothing to blank: the bytes as they are
+    import base64
     import pyarrow.parquet as pq
-    md = pq.read_metadata(path)
-    kv = sorted((k, _VOLATILE.sub(rb"\1\2", v)) for k, v in (md.metadata or {}).items() if k != b"ARROW:schema")
-    arrow = str(pq.read_schema(path).remove_metadata())        # ARROW:schema holds the metadata again, encoded
-    cols = [(c.path_in_schema, c.physical_type, c.compression, c.encodings, c.num_values, c.data_page_offset,
-             c.dictionary_page_offset, c.total_compressed_size, c.statistics.to_dict() if c.is_stats_set else None)
-            for g in range(md.num_row_groups) for c in map(md.row_group(g).column, range(md.num_columns))]
-    return repr((str(md.schema).split("\n", 1)[1], arrow, md.num_rows, kv, cols)).encode()   # past its address line
+    arrow = (pq.read_metadata(f).metadata or {}).get(b"ARROW:schema")
+    if arrow: footer = footer.replace(arrow, _VOLATILE.sub(rb"\1\2", base64.b64decode(arrow)))
+    return _VOLATILE.sub(rb"\1\2", footer)
 
 def _parquet_parts(f, path: Path, size: int) -> list[bytes]:
-    "The footer's content; then up to 1 MiB the pages whole, above it the flat column chunks and samples of the rest."
+    "The footer (stable); then up to 1 MiB the pages whole, above it the flat column chunks and samples of the rest."
     import pyarrow.parquet as pq
     n = int.from_bytes(_read(f, size - 8, 4), "little")
-    parts = [_footer(path)]
-    if size <= _WHOLE: return parts + [_read(f, 0, size - 8 - n)]                # the pages, without the raw footer
+    footer = _stable(f, _read(f, size - 8 - n, n))
+    if size <= _WHOLE: return [_read(f, 0, size - 8 - n), footer, _read(f, size - 8, 8)]   # the file, in its order
+    parts = [footer]
     md = pq.read_metadata(path)
     for g in range(md.num_row_groups):
         rg = md.row_group(g)
