@@ -306,12 +306,11 @@ def _sampled(f, start: int, size: int, count: int = _BLOCKS) -> list[bytes]:
 
 _VOLATILE = re.compile(rb'("fingerprint": ?")[0-9a-f]+(")')  # `datasets`' random id of a write, in LeRobot's footers
 
-def _stable(f, footer: bytes) -> bytes:
+def _stable(footer: bytes, metadata) -> bytes:
     "A parquet footer without `datasets`' per-write id (its `huggingface` metadata, and ARROW:schema's copy)."
     if not _VOLATILE.search(footer): return footer                     # nothing to blank: the bytes as they are
     import base64
-    import pyarrow.parquet as pq
-    arrow = (pq.read_metadata(f).metadata or {}).get(b"ARROW:schema")
+    arrow = (metadata().metadata or {}).get(b"ARROW:schema")          # metadata(): the parsed footer, only parsed here
     if arrow: footer = footer.replace(arrow, _VOLATILE.sub(rb"\1\2", base64.b64decode(arrow)))
     return _VOLATILE.sub(rb"\1\2", footer)
 
@@ -319,10 +318,11 @@ def _parquet_parts(f, path: Path, size: int) -> list[bytes]:
     "The footer (stable); then up to 1 MiB the pages whole, above it the flat column chunks and samples of the rest."
     import pyarrow.parquet as pq
     n = int.from_bytes(_read(f, size - 8, 4), "little")
-    footer = _stable(f, _read(f, size - 8 - n, n))
-    if size <= _WHOLE: return [_read(f, 0, size - 8 - n), footer, _read(f, size - 8, 8)]   # the file, in its order
-    parts = [footer]
-    md = pq.read_metadata(path)
+    footer = _read(f, size - 8 - n, n)
+    if size <= _WHOLE:                                                  # the file, in its order
+        return [_read(f, 0, size - 8 - n), _stable(footer, lambda: pq.read_metadata(f)), _read(f, size - 8, 8)]
+    md = pq.read_metadata(path)                                         # parsed once: the id and the column chunks
+    parts = [_stable(footer, lambda: md)]
     for g in range(md.num_row_groups):
         rg = md.row_group(g)
         for j in range(rg.num_columns):
