@@ -6,9 +6,10 @@ the same samples with the same seed, and so draws the same batch indices, noise 
 condition's weights differ (SFT-continued, which reads the demonstrations alone, is the exception and is left out).
 
 Baseline: `advguide.actor.actor_update`, the study's step, run for each of K actors in turn.
-Candidate: one step of the K velocity fields stacked (`torch.func.stack_module_state`, `vmap`) on that shared batch,
-each network with its own condition's weights, its own gradient-norm clip and AdamW (elementwise, so one optimiser
-over the stacked parameters is K optimisers). Both run at the study's shapes: `StudyConfig`'s actor width, depth,
+Candidates: one step of the K velocity fields stacked (`torch.func.stack_module_state` and `vmap`, or the matmuls
+written out as one wide GEMM and batched GEMMs) on that shared batch, each network with its own condition's weights,
+its own gradient-norm clip and AdamW (elementwise, so one optimiser over the stacked parameters is K optimisers).
+Both run at the study's shapes: `StudyConfig`'s actor width, depth,
 batch and learning rate, and the observation and action chunk of transfer's actor (top-camera embedding, joint
 state, end-effector poses, the cube's pose; 50-step chunks of 16-D actions).
 
@@ -122,7 +123,7 @@ class StackedBmm(Stacked):
 def check_same(datas, cfgs, actors, stacked: Stacked, batch: int):
     "The candidate's losses and gradients equal the baseline's on one batch (else the times compare different work)."
     gen = torch.Generator().manual_seed(123)
-    _, b, noise, t = draw_idx(datas[0], batch, gen)
+    b, noise, t = draw_idx(datas[0], batch, gen)
     loss = stacked.losses(b, noise, t, datas)
     loss.sum().backward()
     for i, (a, c, d) in enumerate(zip(actors, cfgs, datas)):
@@ -138,10 +139,10 @@ def check_same(datas, cfgs, actors, stacked: Stacked, batch: int):
 
 
 def draw_idx(data: ActorData, batch: int, gen: torch.Generator):
-    "`draw` that keeps the batch's row indices (each condition's z is looked up by them)."
+    "One shared batch with its row indices (each condition's z is looked up by them), its noise and flow times."
     idx = torch.randint(data.n, (batch,), generator=gen)
     b = {**data.batch(idx), "idx": idx}
-    return idx, b, torch.randn(b["act"].shape, generator=gen), sample_time(batch, gen)
+    return b, torch.randn(b["act"].shape, generator=gen), sample_time(batch, gen)
 
 
 def gemm_rate(n: int = 2048) -> float:
@@ -160,15 +161,15 @@ def main(conditions: tuple, steps: int, rounds: int):
 
     def baseline():
         for _ in range(steps):
-            _, b, noise, t = draw_idx(datas[0], cfg.actor_batch, gens["base"])
+            b, noise, t = draw_idx(datas[0], cfg.actor_batch, gens["base"])
+            idx, bb = b["idx"], {key: v for key, v in b.items() if key != "idx"}
             for a, o, s, c, d in zip(actors, opts, scheds, cfgs, datas):
-                bb = {key: v for key, v in b.items() if key != "idx"}
-                actor_update(a, o, s, c, {**bb, "z": d.z[b["idx"]]}, noise, t, d.sources)
+                actor_update(a, o, s, c, {**bb, "z": d.z[idx]}, noise, t, d.sources)
 
     def candidate(name):
         def run():
             for _ in range(steps):
-                _, b, noise, t = draw_idx(datas[0], cfg.actor_batch, gens[name])
+                b, noise, t = draw_idx(datas[0], cfg.actor_batch, gens[name])
                 cands[name].update(b, noise, t, datas)
         return run
 
