@@ -14,8 +14,8 @@ from .sim import AlohaEE, Progress, check_action, check_task, make_env, object_s
 from .core import requires
 
 # %% auto #0
-__all__ = ['policy_view', 'check_chunk', 'rollout', 'HoldPolicy', 'collect', 'features', 'batched_embed', 'write_dataset',
-           'load_sim', 'policy_cameras', 'rollout_batch', 'run_trials']
+__all__ = ['policy_view', 'check_chunk', 'TemporalEnsemble', 'rollout', 'HoldPolicy', 'collect', 'features', 'batched_embed',
+           'write_dataset', 'load_sim', 'policy_cameras', 'rollout_batch', 'run_trials']
 
 # %% ../nbs/12b_rollout.ipynb #495821d1r
 requires("sim", "dm_control", user=__name__)
@@ -42,6 +42,35 @@ def check_chunk(chunk) -> np.ndarray:
         raise ValueError(f"policy returned a non-finite action (chunk row {row})")
     return c
 
+# %% ../nbs/12b_rollout.ipynb #te01
+class TemporalEnsemble:
+    "ACT's temporal ensembling: the action at step t is a weighted mean of every stored chunk's prediction for t."
+    def __init__(self, m: float = 0.01):  # weight exp(-m i) of the i-th oldest prediction (ACT's 0.01; 0: the plain mean)
+        if not (np.isfinite(m) and m >= 0): raise ValueError(f"ensemble: expected a weight m >= 0 (ACT's 0.01), got {m}")
+        self.m = float(m)
+        self.clear()
+
+    def clear(self):
+        "Forget the stored chunks (at an episode's start, and when an operator takes over)."
+        self.chunks = []
+
+    def add(self, t: int,  # the step the chunk was queried at (increasing)
+            chunk: np.ndarray,  # (H, A) actions for steps t .. t + H - 1
+           ) -> np.ndarray:
+        "Store `chunk`, queried at step `t`; the ensembled action for step `t`."
+        if self.chunks and t <= self.chunks[-1][0]:
+            raise ValueError(f"TemporalEnsemble.add: steps must increase, got {t} after {self.chunks[-1][0]}")
+        self.chunks = [(s, c) for s, c in self.chunks if t - s < len(c)] + [(t, np.asarray(chunk, dtype=np.float64))]
+        acts = np.stack([c[t - s] for s, c in self.chunks])
+        w = np.exp(-self.m * np.arange(len(acts)))
+        return w @ acts / w.sum()
+
+# %% ../nbs/12b_rollout.ipynb #te02
+def _plan(chunk, t: int, execute: int | None, ens: TemporalEnsemble | None) -> list:
+    "The actions to execute of a chunk queried at step `t`: its first `execute`, or one ensembled action."
+    c = check_chunk(chunk)
+    return [ens.add(t, c)] if ens is not None else list(c[:execute])
+
 # %% ../nbs/12b_rollout.ipynb #13072627
 class _Recorder:
     "Per-frame lists of one episode."
@@ -60,9 +89,11 @@ class _Recorder:
         return out
 
 # %% ../nbs/12b_rollout.ipynb #a12d1ec1
-def _episode_settings(policy, operator, execute, privileged, source) -> tuple[bool, str]:
+def _episode_settings(policy, operator, execute, privileged, source, ensemble=None) -> tuple[bool, str]:
     "`rollout`'s and `rollout_batch`'s shared arguments checked, with their defaults: (privileged, source)."
     if execute is not None and execute < 1: raise ValueError(f"execute must be >= 1, got {execute}")
+    if ensemble is not None and execute not in (None, 1):
+        raise ValueError(f"ensemble queries the policy at every step: execute must be 1 or None, got {execute}")
     privileged = isinstance(policy, Expert) if privileged is None else privileged
     source = source or ("takeover" if operator is not None else "rollout")
     if source not in SOURCES: raise ValueError(f"source must be one of {SOURCES}, got {source!r}")
@@ -78,9 +109,11 @@ def rollout(env: AlohaEE,  # the env (its task, cameras and image size are used)
             max_steps: int | None = None,  # timeout, steps (default `env.max_steps`)
             privileged: bool | None = None,  # give the policy `objects` and `stage` (default: if it is an Expert)
             source: str | None = None,  # data source label; default 'takeover' with an operator, else 'rollout'
+            ensemble: float | None = None,  # temporal ensembling's m: query every step (`TemporalEnsemble`); None: off
            ) -> dict:
     "Run one episode; per-frame arrays, images, labels, and the outcome (`success`, `termination`, `failure`)."
-    privileged, source = _episode_settings(policy, operator, execute, privileged, source)
+    privileged, source = _episode_settings(policy, operator, execute, privileged, source, ensemble)
+    ens = TemporalEnsemble(ensemble) if ensemble is not None else None
     obs, _ = env.reset(seed=seed)
     if hasattr(policy, "reset"): policy.reset(seed)
     if operator is not None: operator.reset(seed)
@@ -92,9 +125,11 @@ def rollout(env: AlohaEE,  # the env (its task, cameras and image size are used)
         obs["images"] = images
         status = object_status(env.task, obs["objects"]) if operator is not None else None
         human = operator is not None and operator.update(t, prog.completed, status)
-        if human: a, queue = operator.expert.act(obs), []
+        if human:
+            a, queue = operator.expert.act(obs), []
+            if ens is not None: ens.clear()                              # its chunks predate the takeover
         else:
-            if not queue: queue = list(check_chunk(policy(obs if privileged else policy_view(obs)))[:execute])
+            if not queue: queue = _plan(policy(obs if privileged else policy_view(obs)), t, execute, ens)
             a = queue.pop(0)
         a = env.limit(check_action(a))                                   # record what is executed
         rec.add(images, state=obs["qpos"], ee=obs["ee"], objects=obs["objects"], action=a, rendered=fresh, stage=obs["stage"],
@@ -231,13 +266,14 @@ def load_sim(root: str | Path, **kwargs) -> pd.DataFrame:
 # %% ../nbs/12b_rollout.ipynb #40d5395f
 class _Slot:
     "One episode in a batch: its env, policy and operator copies, bookkeeping and action queue."
-    def __init__(self, env: AlohaEE, policy, operator, seed: int, index: int):
+    def __init__(self, env: AlohaEE, policy, operator, seed: int, index: int, ensemble: float | None = None):
         self.env, self.seed, self.index, self.t, self.human_frames = env, int(seed), index, 0, 0
         env.reset(seed=self.seed)
         self.policy, self.operator = copy.copy(policy), copy.deepcopy(operator) if operator is not None else None
         if hasattr(self.policy, "reset"): self.policy.reset(self.seed)
         if self.operator is not None: self.operator.reset(self.seed)
         self.prog, self.queue, self.images, self.termination = Progress(env.task), [], {}, "timeout"
+        self.ens = TemporalEnsemble(ensemble) if ensemble is not None else None
 
     def outcome(self, source: str) -> dict:
         "The episode's outcome, with `rollout`'s keys (no per-frame arrays; `intervention_frac` instead)."
@@ -252,7 +288,7 @@ def _query(policy, slots: list, obs: list, execute: int | None):
     "Fill the queues of `slots` from one (batched) policy call on their observations."
     if hasattr(policy, "act_batch"): chunks = policy.act_batch(obs, [s.policy for s in slots])
     else: chunks = [s.policy(o) for s, o in zip(slots, obs)]
-    for s, c in zip(slots, chunks): s.queue = list(check_chunk(c)[:execute])
+    for s, c in zip(slots, chunks): s.queue = _plan(c, s.t, execute, s.ens)
 
 def _before(slot: _Slot, image_every: int, privileged: bool):
     "Render (if a query will read it), let the operator decide; returns (observation to query or None, expert action)."
@@ -268,6 +304,7 @@ def _before(slot: _Slot, image_every: int, privileged: bool):
     obs["images"] = slot.images
     if human:
         slot.queue = []
+        if slot.ens is not None: slot.ens.clear()
         return None, slot.operator.expert.act(obs)
     return obs if privileged else policy_view(obs), None
 
@@ -307,17 +344,18 @@ def rollout_batch(task: str,  # "transfer" or "insertion"
                   source: str | None = None,  # data source label; default 'takeover' with an operator, else 'rollout'
                   cameras: tuple | None = None,  # cameras to render; default the policy's `cameras` (or `camera`), else ("top",)
                   image_size: tuple = (48, 64),  # (height, width) of rendered images
+                  ensemble: float | None = None,  # temporal ensembling's m: query every step (`TemporalEnsemble`); None: off
                  ) -> list[dict]:
     "Outcomes of one episode per seed (in `seeds`' order), stepped `batch` at a time with one policy call per step."
     check_task(task)
     if batch < 1: raise ValueError(f"batch must be >= 1, got {batch}")
-    privileged, source = _episode_settings(policy, operator, execute, privileged, source)
+    privileged, source = _episode_settings(policy, operator, execute, privileged, source, ensemble)
     cameras = cameras or policy_cameras(policy)
     seeds = [int(s) for s in seeds]
     envs = [make_env(task, seed=s, cameras=cameras, image_size=image_size) for s in seeds[:batch]]
     T = max_steps or MAX_STEPS[task]
     todo, out = iter(enumerate(seeds)), [None] * len(seeds)
-    slots = [_Slot(e, policy, operator, s, i) for e, (i, s) in zip(envs, todo)]
+    slots = [_Slot(e, policy, operator, s, i, ensemble) for e, (i, s) in zip(envs, todo)]
     while slots:
         pre = [_before(s, image_every, privileged) for s in slots]
         ask = [i for i, (o, _) in enumerate(pre) if o is not None]
@@ -330,7 +368,7 @@ def rollout_batch(task: str,  # "transfer" or "insertion"
                 continue
             out[s.index] = s.outcome(source)
             nxt = next(todo, None)
-            if nxt is not None: keep.append(_Slot(s.env, policy, operator, nxt[1], nxt[0]))
+            if nxt is not None: keep.append(_Slot(s.env, policy, operator, nxt[1], nxt[0], ensemble))
         slots = keep
     return out
 

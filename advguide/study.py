@@ -66,6 +66,7 @@ class StudyConfig:
     pixels: int = 8  # coarse-pixel resolution of the camera embedding (`BlobEncoder`, policy and critics)
     objects: bool = False  # the actor's state also holds the objects' poses (pilot 9's privileged upper bound; not critics)
     relative: bool = False  # the actor predicts its gripper targets as offsets from the grippers' positions (pilot 11)
+    ensemble: float | None = None  # temporal ensembling's m: the actor is queried every step (execute 1; pilot 13); None: off
     cameras: tuple = ("top",)  # the cameras the data record and the policy and critics see
     image_size: tuple = (48, 64)  # (height, width) of every rendered camera image
     task_settings: tuple = (("transfer", {"n_demo": 300, "sft_updates": 16000, "objects": True}),)  # a task's own
@@ -116,14 +117,16 @@ STAGES = {  # stage -> (the settings it depends on, the stages it is made from)
     "demo": (("n_demo", "image_every", "cameras", "image_size", "objects", "seed"), ()),
     "sft": (("pixels", "sample_stride", "sft_updates", "actor_batch", "actor_hidden", "actor_layers", "objects", "relative",
             "seed"), ("demo",)),
-    "rollout": (("n_rollout", "image_every", "cameras", "image_size", "execute", "objects", "seed"), ("sft",)),
-    "takeover": (("n_takeover", "patience", "image_every", "cameras", "image_size", "execute", "objects", "seed"), ("sft",)),
+    "rollout": (("n_rollout", "image_every", "cameras", "image_size", "execute", "ensemble", "objects", "seed"), ("sft",)),
+    "takeover": (("n_takeover", "patience", "image_every", "cameras", "image_size", "execute", "ensemble", "objects", "seed"),
+                 ("sft",)),
     "critics": (("pixels", "gamma", "critic_updates", "critic_batch", "critic_hidden", "seed"), ("demo", "rollout", "takeover", "sft")),
     "actors": (("n", "gamma", "pixels", "sample_stride", "post_updates", "actor_batch", "actor_hidden", "actor_layers", "objects",
                 "relative", "seed"), ("critics",)),
-    "trials": (("n_trials", "n_trials_other", "image_every", "cameras", "image_size", "execute", "pixels", "trial_batch", "objects",
-                "seed"), ("actors",))}
-ADDED = {"objects": False, "relative": False}  # settings added after stages were cached: in a key only when they differ from this default
+    "trials": (("n_trials", "n_trials_other", "image_every", "cameras", "image_size", "execute", "ensemble", "pixels", "trial_batch",
+                "objects", "seed"), ("actors",))}
+# settings added after stages were cached: in a key only when they differ from this default
+ADDED = {"objects": False, "relative": False, "ensemble": None}
 UNCACHED = ("tasks", "n_boot", "workers", "vlm", "vlm_frames", "horizons", "regime", "seeds",  # settings no cached stage depends on
             "task_settings")                                                # (`task_config` resolves it into each task's settings)
 READS = {"sft": ("demo",), "critics": ("demo", "rollout", "takeover"), "actors": ("demo", "rollout", "takeover")}  # datasets read
@@ -247,6 +250,7 @@ def collect_episodes(task: str, cfg: StudyConfig, kind: str, n: int, policy=None
     op = expert.Operator(task, patience=cfg.patience, seed=cfg.seed) if kind == "takeover" else None
     return rollout.collect(task, seeds(cfg, kind, n), source=kind, policy=policy, operator=op, image_every=cfg.image_every,
                            cameras=cfg.cameras, image_size=cfg.image_size, execute=cfg.execute if kind != "demo" else None,
+                           ensemble=cfg.ensemble if kind != "demo" else None,
                            privileged=cfg.objects if kind != "demo" else None)     # the objects' poses (`objects`)
 
 def write_episodes(root: Path, cfg: StudyConfig, episodes: list) -> Path:
@@ -397,8 +401,8 @@ def trial_block(args) -> pd.DataFrame:
     task, cond, path, block, cfg = args
     pol = study_policy(load_actor(Path(path)), cfg["pixels"], cfg["cameras"], cfg["objects"])   # on one torch thread
     records = rollout.run_trials(pol, task, block, condition=cond, image_every=cfg["image_every"], execute=cfg["execute"],
-                                 batch=cfg["trial_batch"], image_size=tuple(cfg["image_size"]),  # batched: float rounding only
-                                 privileged=cfg["objects"])
+                                 ensemble=cfg["ensemble"], batch=cfg["trial_batch"],  # batched: float rounding only
+                                 image_size=tuple(cfg["image_size"]), privileged=cfg["objects"])
     return load_trials(records, conditions=STUDY_CONDITIONS)
 
 def n_trials_of(cfg: StudyConfig, condition: str) -> int:

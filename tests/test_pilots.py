@@ -64,6 +64,30 @@ def test_regime_pilot_with_relative_actions_anchors_the_actor_on_the_grippers(tm
     offsets = (data.act - actor.anchor(data.obs)[:, None])[data.mask]
     assert np.allclose(actor.act_mu.numpy(), offsets.mean(0).numpy(), atol=1e-5)       # the normalisers are the offsets'
 
+def test_regime_pilot_with_temporal_ensembling_reruns_only_how_the_sft_actor_is_run(tmp_path, monkeypatch):
+    "Pilot 13's variant: the demonstrations and SFT actor of the plain design, rollouts and trials queried every step."
+    from advguide import rollout
+    base, plain, own = study.tiny_study(), {"n_demo": 3}, {"n_demo": 3, "execute": 1, "ensemble": 0.01}
+    calls = []
+    real = rollout.TemporalEnsemble.add
+    monkeypatch.setattr(rollout.TemporalEnsemble, "add", lambda self, t, c: calls.append(t) or real(self, t, c))
+    regime.rollouts_of("transfer", 0, plain, work=tmp_path, base=base, log=lambda m: None)
+    assert not calls                                                                      # off by default
+    res = regime.rollouts_of("transfer", 0, own, work=tmp_path, base=base, log=lambda m: None)
+    assert res["n"] == base.n_rollout
+    cfg, p = (study.task_config(replace(base, task_settings=(("transfer", o),)), "transfer") for o in (own, plain))
+    w = tmp_path / "transfer"
+    demo = study.stage_path(w, cfg, "demo")
+    roll = study.stage_path(w, cfg, "rollout", "", [demo])
+    assert len(calls) == sum(len(pd.read_parquet(f, columns=["index"])) for f in roll.glob("data/*/*.parquet"))   # every step
+    assert demo == study.stage_path(w, p, "demo")
+    assert study.stage_path(w, cfg, "sft", ".pt", [demo]) == study.stage_path(w, p, "sft", ".pt", [demo])   # one SFT actor
+    assert roll != study.stage_path(w, p, "rollout", "", [demo])
+    calls.clear()
+    block = pd.DataFrame({"init_id": study.seeds(cfg, "trial", 1)})
+    rec = study.trial_block(("transfer", "SFT Init", str(study.stage_path(w, cfg, "sft", ".pt", [demo])), block, asdict(cfg)))
+    assert len(calls) == int(rec.steps.sum())                                           # the trials ensemble too
+
 def test_oracle_cause_pilot_trains_its_variants_and_pairs_every_trial(tmp_path):
     out, work, logs = tmp_path / "out", tmp_path / "work", []
     out.mkdir()
