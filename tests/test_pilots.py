@@ -11,7 +11,7 @@ from advguide import study
 from advguide.actor import load_actor
 from advguide.embed import BlobEncoder
 sys.path.insert(0, str(Path(__file__).parents[1] / "pilots"))
-import oracle_cause, post_training, regime  # noqa: E402
+import in_line, oracle_cause, post_training, regime  # noqa: E402
 
 def test_regime_pilot_counts_rollouts_and_caches_under_the_study_keys(tmp_path, monkeypatch):
     base = study.tiny_study()
@@ -119,3 +119,24 @@ def test_post_training_pilot_ran_the_study_transfer_settings_with_each_variant()
     v = {k: post_training.cfg_of(k) for k in post_training.VARIANTS}
     assert {(c.n_demo, c.sft_updates, c.seed) for c in v.values()} == {(300, 12000, 7)}       # transfer's settings then, seed 7
     assert [(c.n_rollout, c.n_takeover, c.post_updates) for c in v.values()] == [(30, 30, 1500), (30, 30, 4000), (100, 100, 4000)]
+
+
+def test_in_line_reading_measures_the_gap_along_and_off_the_sockets_axis():
+    "Pilots 13-14's reading: a peg 120 mm along the socket's x axis and 3 mm off it, and what a target move closes."
+    ident = [1.0, 0, 0, 0]                                                               # MuJoCo's (w, x, y, z)
+    obj = np.array([[0.12, 0.003, 0.2, *ident, 0.0, 0.0, 0.2, *ident]])                 # peg, then socket
+    a_s, along, off = in_line.gap(obj)
+    assert np.allclose(a_s, [[1, 0, 0]]) and np.isclose(along[0], 0.12) and np.isclose(off[0], 0.003)
+    ee = np.zeros((1, 14))
+    ee[0, 0:3], ee[0, 7:10] = obj[0, 7:10], obj[0, 0:3]                                  # left holds the socket, right the peg
+    target = np.zeros((1, 2, 16))
+    target[0, :, 0:3], target[0, :, 8:11] = ee[0, 0:3], ee[0, 7:10]
+    target[0, 0, 8] -= 0.010                                                             # the peg 10 mm towards the socket
+    target[0, 1, 0] -= 0.004                                                             # the socket 4 mm away from the peg
+    assert np.allclose(in_line.closing(obj, ee, target), [[10.0, -4.0]])
+    stage = np.array([0, 2, 3, 3, 2, 3])
+    objs = np.repeat(obj, 6, 0)
+    objs[5, 1] = 0.005                                                                  # 5 mm off at the last frame
+    r = in_line.after_alignment(stage, objs)
+    assert r["first"] == 2 and np.isclose(r["share"], 0.75) and np.isclose(r["off_mm"], 3.0) and np.isclose(r["closest_mm"], 120.0)
+    assert in_line.after_alignment(np.array([0, 1, 2]), objs[:3]) is None              # never in line
