@@ -4,6 +4,7 @@ socket's axis, against what the expert did at its own in-line frames.
 
     python pilots/in_line.py poses 4 5     # each variant's rollouts (and the demonstrations) after alignment
     python pilots/in_line.py samples 4 5   # the SFT actors' sampled chunks at in-line frames: push or hold
+    python pilots/in_line.py fit 4 --updates 24000   # the same at the demonstrations alone, for an SFT of that length
 """
 import argparse
 from dataclasses import replace
@@ -72,12 +73,14 @@ def in_line_frames(root: Path, stride: int) -> tuple[np.ndarray, dict]:
     return sel, {"stage": fr["stage"], "episode": fr["episode_index"], **v}
 
 
-def sampled_closing(seed: int, own: dict, h: int = 10, n: int = 32, work: Path = Path("data/sim/_work")) -> pd.DataFrame:
+def sampled_closing(seed: int, own: dict, h: int = 10, n: int = 32, work: Path = Path("data/sim/_work"),
+                    kinds: tuple = ("rollout", "demo")) -> pd.DataFrame:  # kinds: the datasets read
     "At every in-line frame (actor samples' stride) of the rollouts and demonstrations: n sampled chunks' closing over h steps."
     cfg = study.task_config(replace(study.StudyConfig(), seed=seed, task_settings=(("insertion", own),)), "insertion")
     demo, sft, roll = roots(seed, own, work)
+    if not sft.exists(): study.stage_sft("insertion", cfg, work / "insertion")        # an SFT actor no rollout has used yet
     actor, out = load_actor(sft), []
-    for kind, root in (("rollout", roll), ("demo", demo)):
+    for kind, root in ((k, {"rollout": roll, "demo": demo}[k]) for k in kinds):
         data, _ = study.actor_samples(cfg, [root], rollout.load_sim(root))
         sel, v = in_line_frames(root, cfg.sample_stride)
         at = np.flatnonzero(v["stage"][sel] == IN_LINE)
@@ -97,9 +100,12 @@ def sampled_closing(seed: int, own: dict, h: int = 10, n: int = 32, work: Path =
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("what", choices=("poses", "samples"))
+    ap.add_argument("what", choices=("poses", "samples", "fit"))
     ap.add_argument("seeds", type=int, nargs="+")
+    ap.add_argument("--updates", type=int, default=6000, help="fit: the SFT's updates (P-insertion's settings otherwise)")
     a = ap.parse_args()
+    near = lambda df: np.where(df.off_mm < PUSH_MM, f"< {PUSH_MM:g} mm", f">= {PUSH_MM:g} mm")
+    cols = ["off_mm", "mean_chunk", "push", "back", "sd", "executed"]
     if a.what == "poses":
         demo = pd.concat([episodes_after_alignment(roots(k, VARIANTS["design"])[0]) for k in a.seeds]).assign(variant="demos")
         runs = [pd.concat([episodes_after_alignment(roots(k, own)[2]) for k in a.seeds]).assign(variant=name)
@@ -107,10 +113,15 @@ if __name__ == "__main__":
         df = pd.concat([*runs, demo])
         print(df.groupby("variant").agg(in_line=("share", "size"), share=("share", "median"), off_mm=("off_mm", "median"),
                                         closest_mm=("closest_mm", "median")).round(3).to_string())
+    elif a.what == "fit":
+        own = {**VARIANTS["design"], "sft_updates": a.updates}
+        df = pd.concat([sampled_closing(k, own, kinds=("demo",)) for k in a.seeds])
+        g = df.assign(near=near(df)).groupby("near")
+        print(f"SFT at {a.updates} updates, the demonstrations' in-line frames (medians; closing in mm over 10 steps)")
+        print(g[cols].median().round(2).join(g.size().rename("frames")).to_string())
     else:
         for name in ("T", "RT"):
             df = pd.concat([sampled_closing(k, VARIANTS[name]) for k in a.seeds])
-            df["near"] = np.where(df.off_mm < PUSH_MM, f"< {PUSH_MM:g} mm", f">= {PUSH_MM:g} mm")
             print(name, "(median per in-line frame; closing in mm over 10 steps, > 0 towards insertion)")
-            g = df.groupby(["kind", "near"])
-            print(g[["off_mm", "mean_chunk", "push", "back", "sd", "executed"]].median().round(2).join(g.size().rename("frames")).to_string())
+            g = df.assign(near=near(df)).groupby(["kind", "near"])
+            print(g[cols].median().round(2).join(g.size().rename("frames")).to_string())
