@@ -19,7 +19,8 @@ from advguide.sim import axis_x
 
 E = {"execute": 1, "ensemble": 0.01}
 VARIANTS = {"design": {"objects": True}, "T": {"objects": True, **E}, "R": {"objects": True, "relative": True},
-            "RT": {"objects": True, "relative": True, **E}}  # pilot 9's P-insertion, pilots 13, 11 and 14
+            "RT": {"objects": True, "relative": True, **E},
+            "L": {"objects": True, "sft_updates": 24000, **E}}  # pilot 9's P-insertion, pilots 13, 11, 14 and 15
 IN_LINE = 3  # insertion's stage with the peg in line with the socket (`advguide.sim.ALIGNED`)
 PUSH_MM = 4.0  # the expert pushes the peg in only this close to the socket's axis (mm)
 
@@ -108,8 +109,9 @@ if __name__ == "__main__":
     cols = ["off_mm", "mean_chunk", "push", "back", "sd", "executed"]
     if a.what == "poses":
         demo = pd.concat([episodes_after_alignment(roots(k, VARIANTS["design"])[0]) for k in a.seeds]).assign(variant="demos")
-        runs = [pd.concat([episodes_after_alignment(roots(k, own)[2]) for k in a.seeds]).assign(variant=name)
-                for name, own in VARIANTS.items()]
+        have = {n: [k for k in a.seeds if roots(k, own)[2].exists()] for n, own in VARIANTS.items()}   # what ran at these seeds
+        runs = [pd.concat([episodes_after_alignment(roots(k, VARIANTS[n])[2]) for k in ks]).assign(variant=n)
+                for n, ks in have.items() if ks]
         df = pd.concat([*runs, demo])
         print(df.groupby("variant").agg(in_line=("share", "size"), share=("share", "median"), off_mm=("off_mm", "median"),
                                         closest_mm=("closest_mm", "median")).round(3).to_string())
