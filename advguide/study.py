@@ -248,10 +248,9 @@ def regime_check(task_outputs: dict,  # a run's outputs: "advantages" (chunk lab
 def collect_episodes(task: str, cfg: StudyConfig, kind: str, n: int, policy=None) -> list:
     "The `n` episodes of source `kind` (demo, rollout, takeover) of `task`, at the study's settings and seeds."
     op = expert.Operator(task, patience=cfg.patience, seed=cfg.seed) if kind == "takeover" else None
+    run = {} if kind == "demo" else dict(execute=cfg.execute, ensemble=cfg.ensemble, privileged=cfg.objects)  # how the actor runs
     return rollout.collect(task, seeds(cfg, kind, n), source=kind, policy=policy, operator=op, image_every=cfg.image_every,
-                           cameras=cfg.cameras, image_size=cfg.image_size, execute=cfg.execute if kind != "demo" else None,
-                           ensemble=cfg.ensemble if kind != "demo" else None,
-                           privileged=cfg.objects if kind != "demo" else None)     # the objects' poses (`objects`)
+                           cameras=cfg.cameras, image_size=cfg.image_size, **run)  # privileged: the objects' poses (`objects`)
 
 def write_episodes(root: Path, cfg: StudyConfig, episodes: list) -> Path:
     "`episodes` as a dataset at `root`, with the objects' poses when the actor sees them (`objects`)."

@@ -25,10 +25,14 @@ IN_LINE = 3  # insertion's stage with the peg in line with the socket (`advguide
 PUSH_MM = 4.0  # the expert pushes the peg in only this close to the socket's axis (mm)
 
 
+def config(seed: int, own: dict) -> study.StudyConfig:
+    "The study's settings of insertion at `seed` with the task's own settings `own` (as `regime.py` runs them)."
+    return study.task_config(replace(study.StudyConfig(), seed=seed, task_settings=(("insertion", own),)), "insertion")
+
+
 def roots(seed: int, own: dict, work: Path = Path("data/sim/_work")) -> tuple[Path, Path, Path]:
     "(demonstrations, SFT actor, autonomous rollouts) of insertion at `seed` under settings `own`, as the study keys them."
-    cfg = study.task_config(replace(study.StudyConfig(), seed=seed, task_settings=(("insertion", own),)), "insertion")
-    w = work / "insertion"
+    cfg, w = config(seed, own), work / "insertion"
     demo = study.stage_path(w, cfg, "demo")
     return demo, study.stage_path(w, cfg, "sft", ".pt", [demo]), study.stage_path(w, cfg, "rollout", "", [demo])
 
@@ -67,7 +71,7 @@ def closing(objects: np.ndarray, ee: np.ndarray, targets: np.ndarray) -> np.ndar
 
 
 def in_line_frames(root: Path, stride: int) -> tuple[np.ndarray, dict]:
-    "Rows (every `stride`-th frame) with the peg in line, and the frames' poses and actions."
+    "The rows of every `stride`-th frame (the actor's samples), and every frame's stage, episode, poses and action."
     fr = read_frames(root, ["frame_index", "stage", "episode_index"])
     v = frame_vectors(root, ["observation.environment_state", "observation.ee_pose", "action"])
     sel = np.flatnonzero(fr["frame_index"] % stride == 0)
@@ -77,8 +81,7 @@ def in_line_frames(root: Path, stride: int) -> tuple[np.ndarray, dict]:
 def sampled_closing(seed: int, own: dict, h: int = 10, n: int = 32, work: Path = Path("data/sim/_work"),
                     kinds: tuple = ("rollout", "demo")) -> pd.DataFrame:  # kinds: the datasets read
     "At every in-line frame (actor samples' stride) of the rollouts and demonstrations: n sampled chunks' closing over h steps."
-    cfg = study.task_config(replace(study.StudyConfig(), seed=seed, task_settings=(("insertion", own),)), "insertion")
-    demo, sft, roll = roots(seed, own, work)
+    cfg, (demo, sft, roll) = config(seed, own), roots(seed, own, work)
     if not sft.exists(): study.stage_sft("insertion", cfg, work / "insertion")        # an SFT actor no rollout has used yet
     actor, out = load_actor(sft), []
     for kind, root in ((k, {"rollout": roll, "demo": demo}[k]) for k in kinds):
@@ -89,13 +92,13 @@ def sampled_closing(seed: int, own: dict, h: int = 10, n: int = 32, work: Path =
         with torch.no_grad(): chunks = actor.sample(obs, n, torch.Generator().manual_seed(seed)).double().numpy()
         rows = sel[at]
         obj, ee = v["observation.environment_state"][rows], v["observation.ee_pose"][rows]
-        c = closing(obj, ee, chunks[:, :, h - 1])
         later = np.minimum(rows + h - 1, len(v["stage"]) - 1)
         same = v["episode"][later] == v["episode"][rows]                  # what was executed h steps on, in the episode
-        done = np.where(same, closing(obj, ee, v["action"][later][:, None])[:, 0], np.nan)
-        mean = closing(obj, ee, chunks.mean(1)[:, None, h - 1])[:, 0]                   # the executed mean of the samples
-        out.append(pd.DataFrame(dict(seed=seed, kind=kind, off_mm=1000 * gap(obj)[2], mean_chunk=mean,
-                                     push=(c > 2).mean(1), back=(c < -2).mean(1), sd=c.std(1), executed=done)))
+        targets = np.concatenate([chunks[:, :, h - 1], chunks.mean(1)[:, None, h - 1], v["action"][later][:, None]], 1)
+        *c, mean, done = np.moveaxis(closing(obj, ee, targets), 1, 0)    # the samples, their (executed) mean, what was done
+        c = np.stack(c, 1)
+        out.append(pd.DataFrame(dict(seed=seed, kind=kind, off_mm=1000 * gap(obj)[2], mean_chunk=mean, push=(c > 2).mean(1),
+                                     back=(c < -2).mean(1), sd=c.std(1), executed=np.where(same, done, np.nan))))
     return pd.concat(out, ignore_index=True)
 
 
