@@ -4,9 +4,12 @@ size, camera encoder, query schedule and timeout (`advguide.study.StudyConfig`),
 
 The actor is the study's SFT actor in miniature: trained for `--updates` steps on `--demos` expert demonstrations, so
 that it moves like a policy (and, like the study's, nearly always runs to the timeout). Prints one line per task and
-runner, the ratio, and with --profile the top functions of each runner by own time.
+runner, the ratio, and with --profile the top functions of each runner by own time. With --ensemble M it also times the
+batched runner as a variant with ACT's temporal ensembling runs its trials (the actor queried every step, `execute` 1,
+`ensemble` M), against the design's batched runner: what adopting such a variant costs in trials.
 
-    MUJOCO_GL=egl OMP_NUM_THREADS=1 python benchmarks/bench_trials.py [--trials 32] [--batch 64] [--updates 300]"""
+    MUJOCO_GL=egl OMP_NUM_THREADS=1 python benchmarks/bench_trials.py [--trials 32] [--batch 64] [--updates 300]
+                                                                       [--ensemble 0.01]"""
 import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 import argparse, cProfile, io, pstats, time
@@ -62,6 +65,7 @@ if __name__ == "__main__":
     ap.add_argument("--updates", type=int, default=300)
     ap.add_argument("--tasks", nargs="+", default=list(TASK_NAMES))
     ap.add_argument("--profile", action="store_true")
+    ap.add_argument("--ensemble", type=float, default=None, help="also time the batched runner with ensembling (m)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     cfg = StudyConfig()
@@ -80,3 +84,10 @@ if __name__ == "__main__":
         same = (loop[cols].to_numpy() == bat[cols].to_numpy()).all(1).mean()
         print(f"{task}: ratio {t_loop / t_bat:.2f}x; {same:.0%} of trials with the same outcome and length")
         if args.profile: print(f"--- per-trial loop\n{p_loop}--- batched\n{p_bat}")
+        if args.ensemble is None: continue
+        run = lambda: run_trials(pol, task, sched, batch=args.batch, image_every=cfg.image_every, execute=1,
+                                 ensemble=args.ensemble)
+        ens, t_ens, p_ens = timed(args.profile, run)
+        print(f"{task}: batched, ensembled (m {args.ensemble}, a query every step) {n / t_ens:.2f} episodes/s "
+              f"({t_ens:.1f} s; {rates(ens)}): {t_ens / t_bat:.2f}x the design's batched time")
+        if args.profile: print(f"--- batched, ensembled\n{p_ens}")
