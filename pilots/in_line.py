@@ -21,7 +21,8 @@ E = {"execute": 1, "ensemble": 0.01}
 VARIANTS = {"design": {"objects": True}, "T": {"objects": True, **E}, "R": {"objects": True, "relative": True},
             "RT": {"objects": True, "relative": True, **E},
             "L": {"objects": True, "sft_updates": 24000, **E},
-            "L48": {"objects": True, "sft_updates": 48000, **E}}  # pilot 9's P-insertion, pilots 13, 11, 14, 15 and 16
+            "L48": {"objects": True, "sft_updates": 48000, **E},
+            "M": {"objects": True, "sft_updates": 32000, **E}}  # pilot 9's P-insertion, pilots 13, 11, 14, 15, 16 and 17
 IN_LINE = 3  # insertion's stage with the peg in line with the socket (`advguide.sim.ALIGNED`)
 PUSH_MM = 4.0  # the expert pushes the peg in only this close to the socket's axis (mm)
 
