@@ -12,8 +12,8 @@ import pandas as pd
 from .core import requires
 
 # %% auto #0
-__all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'STAGES', 'ADDED', 'UNCACHED',
-           'READS', 'TASK_SETTINGS', 'REGIME', 'GRIPPER_XYZ', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS',
+__all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_CONDITIONS', 'SEEDS', 'FAR_OFFSET', 'STAGES', 'ADDED',
+           'UNCACHED', 'READS', 'TASK_SETTINGS', 'REGIME', 'GRIPPER_XYZ', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS',
            'CONTROL_PAIRS', 'StudyConfig', 'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose',
            'select_construction', 'oracle_advantage', 'regime_check', 'collect_episodes', 'write_episodes',
            'actor_state', 'relative_pairs', 'study_policy', 'actor_samples', 'actor_config', 'stage_sft',
@@ -102,16 +102,18 @@ def tiny_study(**kw) -> StudyConfig:
 
 # %% ../nbs/13_study.ipynb #ee813fd6
 SEEDS = {"demo": 0, "rollout": 10_000, "takeover": 20_000, "trial": 100_000}  # seed offsets of the initial conditions
+FAR_OFFSET = 10_000_000  # a kind's ranges past its first band: kind i's start at FAR_OFFSET·(i + 1); trials stay under
 
 def seeds(cfg: StudyConfig, kind: str, n: int) -> np.ndarray:
-    "The `n` initial-condition seeds of `kind` (demo, rollout, takeover, trial); refuses a range another seed or kind uses."
-    lo = SEEDS[kind] + cfg.seed * 1_000
-    nxt = min([o for o in SEEDS.values() if o > SEEDS[kind]], default=None)        # the next kind's offset (trials: none)
-    if n > 1_000 or (nxt is not None and lo + n > nxt):                           # e.g. seed 10's demos: seed 0's rollouts
-        ok = "any seed" if nxt is None else f"a seed in 0..{(nxt - SEEDS[kind]) // 1_000 - 1}"
-        raise ValueError(f"seeds: pipeline seed {cfg.seed} with {n} {kind} episodes would take initial conditions "
-                         f"{lo}..{lo + n - 1}, which another seed or source uses; use {ok} and at most 1,000 episodes of a kind")
-    return lo + np.arange(n)
+    "The `n` initial-condition seeds of `kind` (demo, rollout, takeover, trial), disjoint across pipeline seeds and kinds."
+    top = (FAR_OFFSET - SEEDS["trial"]) // 1_000                        # the trials of a seed past this would reach it
+    if not 0 <= cfg.seed < top or n > 1_000:
+        raise ValueError(f"seeds: pipeline seed {cfg.seed} with {n} {kind} episodes: use a seed in 0..{top - 1} "
+                         "and at most 1,000 episodes of a kind")
+    nxt = min([o for o in SEEDS.values() if o > SEEDS[kind]], default=FAR_OFFSET)      # the next kind's offset
+    first = (nxt - SEEDS[kind]) // 1_000                                # pipeline seeds in the kind's first band
+    far = FAR_OFFSET * (list(SEEDS).index(kind) + 1)                    # where its later seeds go (seed 10's demos)
+    return (SEEDS[kind] if cfg.seed < first else far) + cfg.seed * 1_000 + np.arange(n)
 
 STAGES = {  # stage -> (the settings it depends on, the stages it is made from)
     "demo": (("n_demo", "image_every", "cameras", "image_size", "objects", "seed"), ()),
