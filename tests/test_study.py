@@ -459,3 +459,12 @@ def test_a_dataset_made_again_from_its_seeds_keeps_its_key(tmp_path):
     roots = [write_episodes(tmp_path / f"demo-{i}", cfg, collect_episodes("transfer", cfg, "demo", 2)) for i in range(2)]
     assert data_fingerprint(roots[0]) == data_fingerprint(roots[1])              # LeRobot's per-write id is not content
     assert stage_path(tmp_path, cfg, "sft", ".pt", roots[:1]) == stage_path(tmp_path, cfg, "sft", ".pt", roots[1:])
+
+def test_a_seed_past_the_first_band_writes_episodes_from_initial_conditions_of_its_own(tmp_path):
+    "Seed 10's demonstrations (refused before: they would have been seed 0's rollouts) start where no other seed does."
+    from advguide.study import collect_episodes, seeds, write_episodes
+    cfg = tiny_study(seed=10)
+    root = write_episodes(tmp_path / "demo", cfg, collect_episodes("transfer", cfg, "demo", 2))
+    meta = json.loads((root / "meta" / "advguide_sim.json").read_text())
+    assert [e["seed"] for e in meta] == [10_010_000, 10_010_001]
+    assert not set(seeds(tiny_study(seed=0), "rollout", 2)) & {e["seed"] for e in meta}
