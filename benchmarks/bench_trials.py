@@ -85,8 +85,7 @@ if __name__ == "__main__":
         print(f"{task}: ratio {t_loop / t_bat:.2f}x; {same:.0%} of trials with the same outcome and length")
         if args.profile: print(f"--- per-trial loop\n{p_loop}--- batched\n{p_bat}")
         if args.ensemble is None: continue
-        run = lambda: run_trials(pol, task, sched, batch=args.batch, image_every=cfg.image_every, execute=1,
-                                 ensemble=args.ensemble)
+        run = lambda: run_trials(pol, task, sched, batch=args.batch, **{**kw, "execute": 1}, ensemble=args.ensemble)
         ens, t_ens, p_ens = timed(args.profile, run)
         print(f"{task}: batched, ensembled (m {args.ensemble}, a query every step) {n / t_ens:.2f} episodes/s "
               f"({t_ens:.1f} s; {rates(ens)}): {t_ens / t_bat:.2f}x the design's batched time")

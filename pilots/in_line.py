@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import torch
 from advguide import rollout, study
-from advguide.actor import load_actor
+from advguide.core import data_fingerprint
 from advguide.data import frame_vectors, read_frames
 from advguide.sim import axis_x
 
@@ -36,7 +36,8 @@ def roots(seed: int, own: dict, work: Path = Path("data/sim/_work")) -> tuple[Pa
     "(demonstrations, SFT actor, autonomous rollouts) of insertion at `seed` under settings `own`, as the study keys them."
     cfg, w = config(seed, own), work / "insertion"
     demo = study.stage_path(w, cfg, "demo")
-    return demo, study.stage_path(w, cfg, "sft", ".pt", [demo]), study.stage_path(w, cfg, "rollout", "", [demo])
+    fp = {"demo": data_fingerprint(demo)}                                      # read once: it hashes the dataset's files
+    return demo, study.stage_path(w, cfg, "sft", ".pt", fp), study.stage_path(w, cfg, "rollout", "", fp)
 
 
 def gap(objects: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -83,9 +84,9 @@ def in_line_frames(root: Path, stride: int) -> tuple[np.ndarray, dict]:
 def sampled_closing(seed: int, own: dict, h: int = 10, n: int = 32, work: Path = Path("data/sim/_work"),
                     kinds: tuple = ("rollout", "demo")) -> pd.DataFrame:  # kinds: the datasets read
     "At every in-line frame (actor samples' stride) of the rollouts and demonstrations: n sampled chunks' closing over h steps."
-    cfg, (demo, sft, roll) = config(seed, own), roots(seed, own, work)
-    if not sft.exists(): study.stage_sft("insertion", cfg, work / "insertion")        # an SFT actor no rollout has used yet
-    actor, out = load_actor(sft), []
+    cfg, roll = config(seed, own), roots(seed, own, work)[2]
+    demo, actor = study.stage_sft("insertion", cfg, work / "insertion")   # cached; made for an SFT no rollout has used yet
+    out = []
     for kind, root in ((k, {"rollout": roll, "demo": demo}[k]) for k in kinds):
         data, _ = study.actor_samples(cfg, [root], rollout.load_sim(root))
         sel, v = in_line_frames(root, cfg.sample_stride)
@@ -114,9 +115,8 @@ if __name__ == "__main__":
     cols = ["off_mm", "mean_chunk", "push", "back", "sd", "executed"]
     if a.what == "poses":
         demo = pd.concat([episodes_after_alignment(roots(k, VARIANTS["design"])[0]) for k in a.seeds]).assign(variant="demos")
-        have = {n: [k for k in a.seeds if roots(k, own)[2].exists()] for n, own in VARIANTS.items()}   # what ran at these seeds
-        runs = [pd.concat([episodes_after_alignment(roots(k, VARIANTS[n])[2]) for k in ks]).assign(variant=n)
-                for n, ks in have.items() if ks]
+        have = {n: [r for k in a.seeds if (r := roots(k, own)[2]).exists()] for n, own in VARIANTS.items()}  # what ran
+        runs = [pd.concat([episodes_after_alignment(r) for r in rs]).assign(variant=n) for n, rs in have.items() if rs]
         df = pd.concat([*runs, demo])
         print(df.groupby("variant").agg(in_line=("share", "size"), share=("share", "median"), off_mm=("off_mm", "median"),
                                         closest_mm=("closest_mm", "median")).round(3).to_string())
