@@ -11,7 +11,7 @@ from advguide import study
 from advguide.actor import load_actor
 from advguide.embed import BlobEncoder
 sys.path.insert(0, str(Path(__file__).parents[1] / "pilots"))
-import in_line, oracle_cause, post_training, regime  # noqa: E402
+import in_line, length, oracle_cause, post_training, regime  # noqa: E402
 
 def test_regime_pilot_counts_rollouts_and_caches_under_the_study_keys(tmp_path, monkeypatch):
     base = study.tiny_study()
@@ -140,3 +140,12 @@ def test_in_line_reading_measures_the_gap_along_and_off_the_sockets_axis():
     r = in_line.after_alignment(stage, objs)
     assert r["first"] == 2 and np.isclose(r["share"], 0.75) and np.isclose(r["off_mm"], 3.0) and np.isclose(r["closest_mm"], 120.0)
     assert in_line.after_alignment(np.array([0, 1, 2]), objs[:3]) is None              # never in line
+
+def test_length_choice_reproduces_pilot_18s_rule_and_applies_the_bar_as_written():
+    b0, b1, s = length.line()
+    assert np.allclose([b0, b1, s], [-39.348, 2.616, 0.955], atol=1e-3)              # the line the rule states
+    bar = length.meets_bar(np.array([[3, 6, 6], [2, 20, 20], [20, 20, 5], [5, 5, 5], [15, 15, 14]]))
+    assert bar.tolist() == [True, False, False, True, True]                          # floor 3; pooled 15 to 44
+    ch = length.chances([24_000, 28_000, 32_000], draws=20_000)
+    assert max(ch, key=lambda u: ch[u]["bar"]) == 28_000                             # the length the rule chose
+    assert ch[24_000]["floor_fails"] > ch[32_000]["floor_fails"] and ch[24_000]["over"] < ch[32_000]["over"]
