@@ -69,9 +69,11 @@ class StudyConfig:
     ensemble: float | None = None  # temporal ensembling's m: the actor is queried every step (execute 1; pilot 13); None: off
     cameras: tuple = ("top",)  # the cameras the data record and the policy and critics see
     image_size: tuple = (48, 64)  # (height, width) of every rendered camera image
-    task_settings: tuple = (("transfer", {"n_demo": 300, "sft_updates": 16000, "objects": True}),)  # a task's own
-    # stage settings ((task, {setting: value}) pairs, `task_config`): transfer's SFT set and updates (pilots 3 and 7)
-    # and the objects' poses (pilot 9), see Regime
+    task_settings: tuple = (("transfer", {"n_demo": 300, "sft_updates": 16000, "objects": True}),
+                            ("insertion", {"objects": True, "sft_updates": 28000, "execute": 1, "ensemble": 0.01}))
+    # a task's own stage settings ((task, {setting: value}) pairs, `task_config`), see Regime: transfer's SFT set and
+    # updates (pilots 3 and 7) and the objects' poses (pilot 9); insertion's poses, temporal ensembling (queried every
+    # step) and SFT updates (pilot 18)
     sample_stride: int = 5  # actor training samples: every this many frames
     patience: float = 3.0  # operator: seconds without sub-task progress before taking over
     n: int = 3  # n-step TD horizon, chunks (episodes last 4-12 s: the paper's 10 chunks would span them)

@@ -22,7 +22,8 @@ VARIANTS = {"design": {"objects": True}, "T": {"objects": True, **E}, "R": {"obj
             "RT": {"objects": True, "relative": True, **E},
             "L": {"objects": True, "sft_updates": 24000, **E},
             "L48": {"objects": True, "sft_updates": 48000, **E},
-            "M": {"objects": True, "sft_updates": 32000, **E}}  # pilot 9's P-insertion, pilots 13, 11, 14, 15, 16 and 17
+            "M": {"objects": True, "sft_updates": 32000, **E},
+            "N": {"objects": True, "sft_updates": 28000, **E}}  # pilot 9's P-insertion, pilots 13, 11, 14, 15, 16, 17 and 18
 IN_LINE = 3  # insertion's stage with the peg in line with the socket (`advguide.sim.ALIGNED`)
 PUSH_MM = 4.0  # the expert pushes the peg in only this close to the socket's axis (mm)
 
