@@ -63,10 +63,13 @@ figures: $(STAMP)
 
 ## the simulated study from nothing (data, critics, calibration, actors, trials, its figures): writes data/sim/ and figures/sim_*, resumable;
 ## SEED=k runs pipeline seed k alone (data/sim/seed-k/, one working session), then pools the seeds done so far;
-## TASKS=transfer reruns that task alone, keeping the seed's other tasks' results (refused if their settings changed)
+## TASKS=transfer reruns that task alone, keeping the seed's other tasks' results (refused if their settings changed);
+## OUT=dir WORK=data/sim/_work stages a rerun outside data/sim (one design there until every seed is rerun), sharing the cache
 .PHONY: study
 SEED ?=
 TASKS ?=
+OUT ?=
+WORK ?=
 study: $(STAMP)
-	MUJOCO_GL=egl PYTHONWARNINGS="ignore:IProgress not found" $(VENV)/bin/python .ci/study.py $(if $(SEED),--seed $(SEED)) $(if $(TASKS),--tasks $(TASKS))
+	MUJOCO_GL=egl PYTHONWARNINGS="ignore:IProgress not found" $(VENV)/bin/python .ci/study.py $(if $(SEED),--seed $(SEED)) $(if $(TASKS),--tasks $(TASKS)) $(if $(OUT),--out-dir $(OUT)) $(if $(WORK),--work-dir $(WORK))
 	$(VENV)/bin/python .ci/figures.py --sim-only

@@ -3,6 +3,9 @@
     python .ci/study.py            # every pipeline seed of StudyConfig.seeds left to run, then pool (data/sim/sim_study.ipynb)
     python .ci/study.py --seed 1   # pipeline seed 1 alone, then pool the seeds done so far (data/sim/sim_study-seed-1.ipynb)
     python .ci/study.py --seed 1 --tasks transfer   # rerun transfer alone, keeping seed 1's other tasks' results
+    python .ci/study.py --seed 1 --tasks insertion --out-dir data/sim/_work/next-1 --work-dir data/sim/_work
+                                   # stage a task's rerun under a changed design outside data/sim (which keeps one
+                                   # design, as `pool_seeds` requires), sharing the study's cache
     python .ci/study.py --dry-run  # print the papermill run, execute nothing
 
 The executed copy goes to data/sim/ (or --out-dir); the cached stages to <out-dir>/_work, so an interrupted run resumes.
@@ -15,9 +18,10 @@ from figures import KERNEL_ENV, ROOT, check_kernel, kernel_config  # noqa: E402 
 
 NB = ROOT / "nbs" / "study" / "sim_study.ipynb"
 
-def plan(seed, out_dir: Path, tasks=None) -> tuple[dict, Path]:
-    "The study notebook's parameters and its executed copy's path."
-    params = {"out_dir": str(out_dir), "work_dir": str(out_dir / "_work")} | ({} if seed is None else {"seed": seed})
+def plan(seed, out_dir: Path, tasks=None, work_dir: Path | None = None) -> tuple[dict, Path]:
+    "The study notebook's parameters and its executed copy's path; the cache is `work_dir`, by default `out_dir/_work`."
+    work = out_dir / "_work" if work_dir is None else work_dir
+    params = {"out_dir": str(out_dir), "work_dir": str(work)} | ({} if seed is None else {"seed": seed})
     if tasks: params["overrides"] = {"tasks": list(tasks)}              # run_study keeps the other tasks' results (seed_tasks)
     return params, out_dir / ("sim_study.ipynb" if seed is None else f"sim_study-seed-{seed}.ipynb")
 
@@ -51,10 +55,12 @@ def main(argv=None):
     ap.add_argument("--tasks", nargs="+", help="run only these tasks (make study TASKS=transfer); the seed's other tasks' "
                     "results are kept when the settings they were made under are unchanged, else the run refuses")
     ap.add_argument("--out-dir", type=Path, default=Path("data/sim"), help="outputs (default data/sim, relative to the repository)")
+    ap.add_argument("--work-dir", type=Path, help="the cached stages (default <out-dir>/_work); a staged rerun "
+                    "(--out-dir elsewhere) names the study's own, data/sim/_work, to reuse and fill it")
     ap.add_argument("--dry-run", action="store_true", help="print the run and exit")
     a = ap.parse_args(argv)
     if a.seed is not None and a.seed < 0: ap.error(f"--seed {a.seed}: a pipeline seed is a whole number >= 0")
-    params, out = plan(a.seed, a.out_dir, a.tasks)
+    params, out = plan(a.seed, a.out_dir, a.tasks, a.work_dir)
     print(f"{NB.relative_to(ROOT)} {params} -> {out}", flush=True)
     if a.dry_run: return
     import papermill as pm

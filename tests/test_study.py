@@ -383,6 +383,10 @@ def test_make_study_runner_passes_only_the_notebooks_parameters():
     one = run("--seed", "1", "--tasks", "transfer")                                        # make study SEED=1 TASKS=transfer
     params = eval(one.stdout.split(" ", 1)[1].rsplit(" -> ", 1)[0])
     assert set(params) <= declared and params["overrides"] == {"tasks": ["transfer"]} and params["seed"] == 1, params
+    one = run("--seed", "1", "--tasks", "insertion", "--out-dir", "data/sim/_work/next-1", "--work-dir", "data/sim/_work")
+    params = eval(one.stdout.split(" ", 1)[1].rsplit(" -> ", 1)[0])                       # a staged rerun, the study's cache
+    assert (params["out_dir"], params["work_dir"]) == ("data/sim/_work/next-1", "data/sim/_work"), params
+    assert one.stdout.strip().endswith("data/sim/_work/next-1/sim_study-seed-1.ipynb")
 
 def test_make_study_makes_the_executed_copys_paths_relative(tmp_path):
     """The executed study notebook is committed: .ci/study.py removes the checkout's absolute path from what the run
