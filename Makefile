@@ -65,6 +65,7 @@ figures: $(STAMP)
 ## SEED=k runs pipeline seed k alone (data/sim/seed-k/, one working session), then pools the seeds done so far;
 ## TASKS=transfer reruns that task alone, keeping the seed's other tasks' results (refused if their settings changed);
 ## OUT=dir WORK=data/sim/_work stages a rerun outside data/sim (one design there until every seed is rerun), sharing the cache
+## (a staged run leaves figures/ alone: they render data/sim, which it does not change)
 .PHONY: study
 SEED ?=
 TASKS ?=
@@ -72,4 +73,4 @@ OUT ?=
 WORK ?=
 study: $(STAMP)
 	MUJOCO_GL=egl PYTHONWARNINGS="ignore:IProgress not found" $(VENV)/bin/python .ci/study.py $(if $(SEED),--seed $(SEED)) $(if $(TASKS),--tasks $(TASKS)) $(if $(OUT),--out-dir $(OUT)) $(if $(WORK),--work-dir $(WORK))
-	$(VENV)/bin/python .ci/figures.py --sim-only
+	$(if $(OUT),,$(VENV)/bin/python .ci/figures.py --sim-only)

@@ -8,7 +8,8 @@
                                    # design, as `pool_seeds` requires), sharing the study's cache
     python .ci/study.py --dry-run  # print the papermill run, execute nothing
 
-The executed copy goes to data/sim/ (or --out-dir); the cached stages to <out-dir>/_work, so an interrupted run resumes.
+The executed copy goes to data/sim/ (or --out-dir); the cached stages to <out-dir>/_work (or --work-dir), so an
+interrupted run resumes.
 Paths under the checkout that the run printed (warnings name their file) are made relative in the executed copy, which is
 committed."""
 import argparse, os, sys
