@@ -189,10 +189,11 @@ def train_loop(update,  # update(step) -> the step's log (a dict): one training 
         raise ValueError(f"{path}: checkpoint has {start} updates done, past this run's {name}={end}: returning it would "
                          f"give a model trained longer than asked. Pass {name} >= {start} to continue it, or {_fresh(path)}")
     if wrap is not None: wrap()
-    bar = progress_bar(range(start, end), display=progress and end > start and rank_world()[0] == 0)
+    show = progress and end > start and rank_world()[0] == 0
+    bar = progress_bar(range(start, end)) if show else range(start, end)   # a hidden bar still prints a glyph
     for step in bar:
         history.append(update(step))
-        if comment is not None and progress and step % 50 == 0: bar.comment = comment(history[-1])
+        if comment is not None and show and step % 50 == 0: bar.comment = comment(history[-1])
         if path and ((step + 1) % cfg.checkpoint_every == 0 or step + 1 == end):
             save_checkpoint(path, step=step + 1, history=history, **ck)
     return history

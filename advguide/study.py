@@ -4,7 +4,7 @@
 
 # %% ../nbs/13_study.ipynb #8aaab858
 from __future__ import annotations
-import functools, itertools, json, multiprocessing as mp, time
+import functools, itertools, json, multiprocessing as mp, shutil, time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 import numpy as np
@@ -16,8 +16,8 @@ __all__ = ['MAIN', 'CONTROLS', 'SCREENED', 'ABLATIONS', 'REFERENCE', 'STUDY_COND
            'UNCACHED', 'READS', 'TASK_SETTINGS', 'REGIME', 'GRIPPER_XYZ', 'POOL_ANY', 'SEED_FILES', 'TRIAL_FINDINGS',
            'CONTROL_PAIRS', 'StudyConfig', 'tiny_study', 'seeds', 'stage_key', 'stage_path', 'task_config', 'diagnose',
            'select_construction', 'oracle_advantage', 'regime_check', 'collect_episodes', 'write_episodes',
-           'actor_state', 'relative_pairs', 'study_policy', 'actor_samples', 'actor_config', 'stage_sft',
-           'stage_rollouts', 'stage_data', 'critic_config', 'aloe_sampler', 'stage_critics', 'setting_of',
+           'actor_state', 'relative_pairs', 'study_policy', 'actor_samples', 'actor_config', 'cached_actor',
+           'stage_sft', 'stage_rollouts', 'stage_data', 'critic_config', 'aloe_sampler', 'stage_critics', 'setting_of',
            'condition_z', 'actor_file', 'screened_twin', 'post_training_samples', 'stage_actors', 'trial_block',
            'n_trials_of', 'stage_trials', 'ablation_rows', 'run_task', 'seed_file', 'run_study', 'settings_diff',
            'seed_tasks', 'merge_tasks', 'run_seed', 'seed_level', 'seed_table', 'pool_seeds', 'paired_rows',
@@ -289,14 +289,25 @@ def actor_config(cfg: StudyConfig, condition: str = "sft", updates: int | None =
                        updates=n, lr=1e-3 if updates is None else 3e-4, warmup=min(100, n // 10), seed=cfg.seed,
                        relative=relative_pairs(cfg))
 
+def cached_actor(path: Path,  # the actor's file (`save_actor`)
+                 samples,  # samples() -> the training `ActorData` (called only when the actor is made)
+                 acfg: ActorConfig,  # its settings (`actor_config`)
+                 init: Actor | None = None,  # the actor it starts from (post-training: the SFT actor)
+                 log=print) -> Path:
+    "`train_actor`'s actor at `path` (cached); a killed run resumes from the checkpoints in `<name>.ckpt/` beside it."
+    ckpt = path.with_name(f"{path.stem}.ckpt")                     # keyed by its samples and init (`train_actor`)
+    make = lambda p: save_actor(train_actor(samples(), acfg, ckpt_dir=ckpt, init=init, progress=False)[0], p)
+    out = cached(path, make, log)
+    shutil.rmtree(ckpt, ignore_errors=True)                           # made: nothing left to resume
+    return out
+
 def stage_sft(task: str, cfg: StudyConfig, work: Path, log=print) -> tuple[Path, Actor]:
-    "The demonstrations and the SFT actor of `task` (cached); returns (demonstrations root, SFT actor)."
+    "The demonstrations and the SFT actor of `task` (cached, resumable); returns (demonstrations root, SFT actor)."
     make_demo = lambda p: write_episodes(p, cfg, collect_episodes(task, cfg, "demo", cfg.n_demo))
     demo = cached(stage_path(work, cfg, "demo"), make_demo, log)
-    def sft(p):
-        data, _ = actor_samples(cfg, [demo], rollout.load_sim(demo))
-        save_actor(train_actor(data, actor_config(cfg), progress=False)[0], p)
-    return demo, load_actor(cached(stage_path(work, cfg, "sft", ".pt", [demo]), sft, log))
+    samples = lambda: actor_samples(cfg, [demo], rollout.load_sim(demo))[0]
+    sft = cached_actor(stage_path(work, cfg, "sft", ".pt", [demo]), samples, actor_config(cfg), log=log)
+    return demo, load_actor(sft)
 
 def stage_rollouts(task: str, cfg: StudyConfig, work: Path, demo: Path, actor: Actor, kind: str, log=print) -> Path:
     "The `kind` episodes (rollout: autonomous; takeover: with the operator) of the SFT `actor` of `task` (cached)."
@@ -382,7 +393,7 @@ def post_training_samples(data, rows, z=None, demo_only: bool = False) -> ActorD
 
 def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, adv, outs, sft: Actor, log=print,
                  screened: tuple = REFERENCE) -> dict:  # screened: the screening's (critic, advantage, rule)
-    "Paths of the trained actors of every condition (cached); the screened condition shares its twin's actor, if it has one."
+    "Each condition's trained actor's path (cached, resumable); the screened one shares its twin's, if it has one."
     samples = functools.cache(lambda: actor_samples(cfg, roots, table))                      # only if one is made
     paths, twin = {"SFT Init": stage_path(work, cfg, "sft", ".pt", roots)}, screened_twin(screened)
     folder = stage_path(work, cfg, "actors", "", roots)
@@ -390,12 +401,12 @@ def stage_actors(task: str, cfg: StudyConfig, work: Path, roots: list, table, ad
         if cond == SCREENED and twin is not None:          # the same weights, data and seed: the same actor (made in its turn)
             paths[cond] = folder / actor_file(twin)
             continue
-        def make(p, cond=cond):
-            (data, rows), z = samples(), condition_z(cond, adv, table, outs, screened, cfg.n)
-            d = post_training_samples(data, rows, z, demo_only=cond == "SFT-continued")
-            c = {"DAgger": "dagger", "SFT-continued": "sft"}.get(cond) or cond.split(" ")[0].lower()
-            save_actor(train_actor(d, actor_config(cfg, c, cfg.post_updates), init=sft, progress=False)[0], p)
-        paths[cond] = cached(folder / actor_file(cond, screened), make, log)
+        def data(cond=cond):
+            (d, rows), z = samples(), condition_z(cond, adv, table, outs, screened, cfg.n)
+            return post_training_samples(d, rows, z, demo_only=cond == "SFT-continued")
+        c = {"DAgger": "dagger", "SFT-continued": "sft"}.get(cond) or cond.split(" ")[0].lower()
+        acfg = actor_config(cfg, c, cfg.post_updates)
+        paths[cond] = cached_actor(folder / actor_file(cond, screened), data, acfg, sft, log)
     return paths
 
 # %% ../nbs/13_study.ipynb #06485174
