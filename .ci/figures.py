@@ -92,9 +92,16 @@ KERNEL_ENV = {"HF_HUB_OFFLINE": "1", "MPLBACKEND": "Agg", "PYDEVD_DISABLE_FILE_V
               "TQDM_DISABLE": "1"}  # the kernel's environment (set unless already set): offline, no GUI, no progress bars in a batch log
 
 def kernel_config():
-    "nbclient settings for papermill: the kernel on local IPC sockets (a TCP kernel warns that it is unencrypted; IPC is local-only)."
+    """nbclient settings for papermill: the kernel on local IPC sockets (a TCP kernel warns that it is unencrypted;
+    IPC is local-only), named in a folder of this run's own. jupyter_client names a kernel's sockets kernel-ipc-1,
+    -2, ... in the working directory, the first numbers no file holds yet, so two runs started together
+    (`make study SEED=2` beside SEED=3) took the same sockets: one kernel never answered, the other read the first's
+    messages ("Invalid Signature")."""
+    import atexit, shutil, tempfile
     from traitlets.config import Config
-    return Config({"KernelManager": {"transport": "ipc"}})
+    sockets = Path(tempfile.mkdtemp(prefix="advguide-kernel-"))         # short: a socket's path is at most 107 bytes
+    atexit.register(shutil.rmtree, sockets, ignore_errors=True)
+    return Config({"KernelManager": {"transport": "ipc", "ip": str(sockets / "kernel")}})
 
 def check_kernel(kernel: str = "python3") -> Path:
     "`kernel`'s interpreter, refused (SystemExit) unless it is this venv's: a venv copied or moved keeps a kernelspec naming another."

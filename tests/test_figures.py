@@ -297,6 +297,31 @@ def test_runner_fails_loudly(tmp_path):
     r = subprocess.run([sys.executable, ".ci/figures.py", "--only", "nope"], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 1 and "no notebook 'nope'" in r.stderr
 
+def test_runs_started_together_get_kernels_of_their_own(tmp_path):
+    "Two papermill runs started at once (two study seeds side by side) get sockets of their own, outside the repo."
+    a, b = (Path(runner.kernel_config().KernelManager.ip) for _ in range(2))
+    assert a.parent != b.parent and a.parent.is_dir() and ROOT not in a.parents
+    import nbformat
+    nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell("k = 0", metadata={"tags": ["parameters"]}),
+                                         nbformat.v4.new_code_cell("import os\nprint('ran', k, os.getpid())")])
+    nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
+    nbformat.write(nb, tmp_path / "tiny.ipynb")
+    before = set(ROOT.glob("kernel-ipc-*"))
+    code = ("import importlib.util, sys; s = importlib.util.spec_from_file_location('r', sys.argv[1]); "
+            "r = importlib.util.module_from_spec(s); s.loader.exec_module(r); from pathlib import Path; "
+            "r.execute_notebook(Path(sys.argv[2]), {'k': int(sys.argv[3])}, Path(sys.argv[4]))")
+    env = {**os.environ, "PATH": str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")}
+    argv = [sys.executable, "-c", code, str(ROOT / ".ci" / "figures.py"), str(tmp_path / "tiny.ipynb")]
+    runs = [subprocess.Popen([*argv, str(k), str(tmp_path / f"out-{k}.ipynb")], cwd=ROOT, env=env, text=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT) for k in (1, 2)]
+    logs = [r.communicate(timeout=300)[0] for r in runs]
+    assert [r.returncode for r in runs] == [0, 0], logs
+    assert not any("Invalid Signature" in l for l in logs), logs
+    for k in (1, 2):
+        out = nbformat.read(tmp_path / f"out-{k}.ipynb", as_version=4)
+        assert out.cells[-1].outputs[0]["text"].startswith(f"ran {k} ")
+    assert set(ROOT.glob("kernel-ipc-*")) == before                     # no sockets left in the checkout
+
 def test_figures_module_imports_without_torch():
     out = subprocess.run([sys.executable, "-c", "import sys, advguide.figures; print('torch' in sys.modules)"],
                          capture_output=True, text=True, check=True)
