@@ -24,7 +24,7 @@ __all__ = ['EXTRAS', 'PRECISION_NAMES', 'MPI_ENV', 'FINGERPRINT_PARTS', 'require
            'to_numpy', 'like', 'check_finite', 'as_1d', 'default_device', 'compute_device', 'precision_tag',
            'launcher_env', 'rank_world', 'rank_device', 'share', 'wrap_ddp', 'unwrap', 'config_key', 'cached',
            'made_seconds', 'stage_timer', 'process_map', 'file_fingerprint', 'part_fingerprints',
-           'combine_fingerprints', 'data_fingerprint', 'array_fingerprint']
+           'combine_fingerprints', 'data_fingerprint', 'sort_stats', 'array_fingerprint']
 
 # %% ../nbs/00_core.ipynb #49de2b2f
 EXTRAS = {"train": "critics, actors and the training loop", "lerobot": "LeRobot datasets, policies and lerobot-train",
@@ -372,6 +372,15 @@ def data_fingerprint(root,  # a LeRobot dataset folder
                      ) -> str:
     "A content fingerprint of the dataset at `root`: the same for a copy, different when a file's content changes."
     return combine_fingerprints(part_fingerprints(root, parts), n)
+
+# %% ../nbs/00_core.ipynb #c0e0a1b2
+def sort_stats(root) -> Path:  # a LeRobot dataset folder that lerobot has finalized
+    "Rewrite `root/meta/stats.json` with its features sorted; lerobot lists them in a set's order, which varies."
+    p = Path(root) / "meta" / "stats.json"
+    stats = dict(sorted(json.loads(p.read_text(encoding="utf-8")).items()))
+    p.write_text(json.dumps(stats, indent=4, ensure_ascii=False), encoding="utf-8")   # lerobot's own format
+    return p
+
 
 # %% ../nbs/00_core.ipynb #c0e00061
 def array_fingerprint(*arrays,  # numpy arrays, torch tensors, pandas columns, lists

@@ -22,7 +22,7 @@ requires("sim", "dm_control", user=__name__)
 
 # %% ../nbs/12b_rollout.ipynb #495821d1h
 from dm_control.rl import control
-from .core import atomic_dir
+from .core import atomic_dir, sort_stats
 from .data import SOURCES, load_chunks
 from .expert import Expert, ExpertConfig, Operator
 
@@ -242,7 +242,6 @@ def write_dataset(root: str | Path,  # dataset folder (replaced atomically)
                  ) -> Path:
     "Write simulated episodes as a LeRobot v3.0 dataset at `root`, atomically; returns `root`."
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    from lerobot.utils.io_utils import write_json
     if not episodes: raise ValueError("write_dataset: no episodes")
     spec = features(episodes[0], environment_state)
     for i, ep in enumerate(episodes):
@@ -254,8 +253,7 @@ def write_dataset(root: str | Path,  # dataset folder (replaced atomically)
             for fr in _frames(ep, environment_state): ds.add_frame(fr)
             ds.save_episode()
         ds.finalize()
-        stats = tmp / "meta" / "stats.json"                             # lerobot lists its features in a set's order,
-        write_json(dict(sorted(json.loads(stats.read_text()).items())), stats)   # which varies by process: sort them
+        sort_stats(tmp)                                                  # the same bytes in any process
         keys = ("task", "seed", "source", "success", "termination", "failure", "n_frames", "takeovers")
         meta = [{k: ep[k] for k in keys} for ep in episodes]
         (tmp / "meta" / "advguide_sim.json").write_text(json.dumps(meta, indent=1, default=lambda x: x.item()))

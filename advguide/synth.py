@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
-from .core import atomic_dir
+from .core import atomic_dir, sort_stats
 from .data import SOURCES, load_chunks
 
 # %% auto #0
@@ -191,6 +191,7 @@ def write_lerobot(root: str | Path, episodes: list[dict], cfg: SynthConfig, repo
             for fr in _frames(ep, cfg): ds.add_frame(fr)
             ds.save_episode()
         ds.finalize()
+        sort_stats(tmp)                                                 # the same bytes in any process
         (tmp / "meta" / "advguide_synth.json").write_text(json.dumps(asdict(cfg), indent=1))
     return Path(root)
 
